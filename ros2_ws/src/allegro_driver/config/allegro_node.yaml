@@ -1,0 +1,1 @@
+allegro_node: {ros__parameters: {}}

@@ -1,0 +1,1 @@
+recorder_node: {ros__parameters: {}}

@@ -1,0 +1,1 @@
+viewer_node: {ros__parameters: {}}

@@ -1,0 +1,1 @@
+binarizer_node: {ros__parameters: {}}

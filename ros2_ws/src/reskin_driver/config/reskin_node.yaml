@@ -1,0 +1,1 @@
+reskin_node: {ros__parameters: {}}

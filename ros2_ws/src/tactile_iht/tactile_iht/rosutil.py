@@ -1,0 +1,224 @@
+"""ROS glue shared by the node modules: dataclass configs as ROS parameters, the contract's QoS
+profiles, message conversion for the contract's topics, and the standard ``main`` wrapper.
+
+This is the only core module that imports rclpy, and only node modules import it; importing
+``tactile_iht`` itself never loads ROS.
+"""
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any, Callable, Sequence, TypeVar
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from rcl_interfaces.msg import ParameterDescriptor
+from sensor_msgs.msg import JointState, PointCloud2, PointField
+from std_msgs.msg import Header
+
+from . import constants as C
+
+T = TypeVar("T")
+
+# ---------------------------------------------------------------------------------------------
+# QoS (DESIGN.md): sensor streams best effort, commands reliable depth 1.
+SENSOR_QOS: QoSProfile = qos_profile_sensor_data
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+DEFAULT_QOS = QoSProfile(depth=10)
+
+
+# ---------------------------------------------------------------------------------------------
+# Dataclass config <-> ROS parameters (dotted names for nesting, descriptions from docstrings).
+def _field_docs(cls) -> dict[str, str]:
+    """Attribute docstrings (the string literal right after a field) of a dataclass."""
+    import ast
+    import inspect
+    import textwrap
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError):
+        return {}
+    docs: dict[str, str] = {}
+    body = tree.body[0].body if tree.body else []
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr) \
+                and isinstance(getattr(b, "value", None), ast.Constant) and isinstance(b.value.value, str):
+            docs[a.target.id] = " ".join(b.value.value.split())
+    return docs
+
+
+def _to_param(value: Any) -> Any:
+    if isinstance(value, tuple):
+        value = list(value)
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, list) and value and isinstance(value[0], int) and not isinstance(value[0], bool):
+        if any(isinstance(v, float) for v in value):
+            value = [float(v) for v in value]
+    return value
+
+
+def declare_config(node: Node, cls: type[T], prefix: str = "") -> T:
+    """Declare one ROS parameter per dataclass field (nested dataclasses as dotted names), read
+    them back (YAML / command line overrides applied) and return the config. Construction errors
+    (e.g. a validator raising ValueError) propagate with the parameter name in the message."""
+    hints = typing.get_type_hints(cls)
+    docs = _field_docs(cls)
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        name = f"{prefix}{f.name}"
+        ftype = hints.get(f.name)
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
+        if dataclasses.is_dataclass(ftype) or dataclasses.is_dataclass(default):
+            sub_cls = ftype if dataclasses.is_dataclass(ftype) else type(default)
+            kwargs[f.name] = declare_config(node, sub_cls, prefix=f"{name}.")
+            continue
+        desc = ParameterDescriptor(description=docs.get(f.name, ""))
+        if default is None:
+            # Optional parameters: declared as strings, "" means None.
+            value = node.declare_parameter(name, "", desc).value
+            kwargs[f.name] = None if value in ("", None) else value
+            continue
+        value = node.declare_parameter(name, _to_param(default), desc).value
+        if isinstance(default, tuple):
+            value = tuple(value)
+        elif isinstance(default, float) and isinstance(value, int):
+            value = float(value)
+        kwargs[f.name] = value
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"bad parameter for {node.get_name()} ({prefix or cls.__name__}): {e}") from e
+
+
+# ---------------------------------------------------------------------------------------------
+# Messages.
+def stamp_from_seconds(t: float):
+    from builtin_interfaces.msg import Time
+    sec = int(np.floor(t))
+    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+
+
+def seconds_from_stamp(stamp) -> float:
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def joint_state_msg(stamp, position: np.ndarray, velocity: np.ndarray | None = None,
+                    effort: np.ndarray | None = None, names: Sequence[str] = C.JOINT_NAMES) -> JointState:
+    """JointState with the contract's names (CAN order). Arrays shape (16,)."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(names)
+    msg.position = np.asarray(position, dtype=np.float64).tolist()
+    if velocity is not None:
+        msg.velocity = np.asarray(velocity, dtype=np.float64).tolist()
+    if effort is not None:
+        msg.effort = np.asarray(effort, dtype=np.float64).tolist()
+    return msg
+
+
+class JointOrderError(ValueError):
+    pass
+
+
+def joint_vector(msg: JointState, field: str = "position", names: Sequence[str] = C.JOINT_NAMES) -> np.ndarray:
+    """Read a JointState field into the contract's order by name. Raises JointOrderError naming the
+    problem (unknown or missing names, wrong lengths, non-finite values)."""
+    values = list(getattr(msg, field))
+    if len(msg.name) != len(values):
+        raise JointOrderError(f"JointState has {len(msg.name)} names but {len(values)} {field} values")
+    unknown = [n for n in msg.name if n not in names]
+    if unknown:
+        raise JointOrderError(f"unknown joint names {unknown}; expected {list(names)}")
+    lookup = dict(zip(msg.name, values))
+    missing = [n for n in names if n not in lookup]
+    if missing:
+        raise JointOrderError(f"JointState lacks joints {missing}")
+    out = np.array([lookup[n] for n in names], dtype=np.float64)
+    if not np.all(np.isfinite(out)):
+        raise JointOrderError(f"non-finite {field} values {out.tolist()}")
+    return out
+
+
+_RAW_FIELDS = ("x", "y", "z", "bx", "by", "bz", "temperature")
+_TACTILE_FIELDS = ("x", "y", "z", "sx", "sy", "sz")
+
+
+def _cloud(header: Header, fields: Sequence[str], data: np.ndarray) -> PointCloud2:
+    data = np.ascontiguousarray(data, dtype=np.float32)
+    msg = PointCloud2()
+    msg.header = header
+    msg.height = 1
+    msg.width = data.shape[0]
+    msg.fields = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate(fields)]
+    msg.is_bigendian = False
+    msg.point_step = 4 * len(fields)
+    msg.row_step = msg.point_step * msg.width
+    msg.is_dense = True
+    msg.data = data.tobytes()
+    return msg
+
+
+def raw_cloud(stamp, field_t: np.ndarray, temperature_c: np.ndarray) -> PointCloud2:
+    """/reskin/raw: 16 points at the taxel positions (pad frame), fields x,y,z,bx,by,bz (tesla),
+    temperature (deg C). field_t: (16, 3), temperature_c: (16,)."""
+    data = np.column_stack([C.TAXEL_POS_PAD, np.asarray(field_t), np.asarray(temperature_c)])
+    return _cloud(Header(stamp=stamp, frame_id=C.FRAME_PAD), _RAW_FIELDS, data)
+
+
+def tactile_cloud(stamp, signs: np.ndarray) -> PointCloud2:
+    """/reskin/tactile: fields x,y,z (taxel position) and sx, sy in {-1,0,1}, sz in {0,1}. signs: (16, 3)."""
+    data = np.column_stack([C.TAXEL_POS_PAD, np.asarray(signs)])
+    return _cloud(Header(stamp=stamp, frame_id=C.FRAME_PAD), _TACTILE_FIELDS, data)
+
+
+def cloud_fields(msg: PointCloud2, names: Sequence[str]) -> np.ndarray:
+    """Read named float32 fields of a PointCloud2 into (width, len(names)) float64. Raises
+    ValueError naming missing fields or a wrong layout."""
+    by_name = {f.name: f for f in msg.fields}
+    missing = [n for n in names if n not in by_name]
+    if missing:
+        raise ValueError(f"PointCloud2 lacks fields {missing}; has {sorted(by_name)}")
+    n = msg.width * msg.height
+    buf = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    if buf.size != n * msg.point_step:
+        raise ValueError(f"PointCloud2 data is {buf.size} bytes, expected {n} x {msg.point_step}")
+    rows = buf.reshape(n, msg.point_step)
+    out = np.empty((n, len(names)))
+    for k, name in enumerate(names):
+        f = by_name[name]
+        if f.datatype != PointField.FLOAT32:
+            raise ValueError(f"PointCloud2 field {name} has datatype {f.datatype}, expected FLOAT32")
+        out[:, k] = rows[:, f.offset:f.offset + 4].copy().view("<f4")[:, 0]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Standard node main: init, build, spin, and always destroy and shut down. Returns an exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as e:  # configuration errors: one clear line, non-zero exit
+        print(f"[error] {e}", flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            closer = getattr(node, "close", None)
+            if callable(closer):
+                closer()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
