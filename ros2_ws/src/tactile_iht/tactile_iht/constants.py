@@ -119,3 +119,9 @@ TOPIC_POLICY_ACTION = "/policy/action"
 FRAME_PAD = "reskin_pad"
 FRAME_WORLD = "world"
 FRAME_PALM = "palm"
+
+# The policy's extra outputs (issue: analysis). Both are sensor_msgs/JointState, stamped, with
+# these names: /policy/extrinsics carries the estimated extrinsics z_hat in `position`;
+# /policy/action carries the raw action a in [-1, 1] (CAN order, names JOINT_NAMES) in `position`.
+EXTRINSICS_DIM = 8
+EXTRINSICS_NAMES: tuple[str, ...] = tuple(f"z_{i}" for i in range(EXTRINSICS_DIM))
