@@ -42,6 +42,8 @@ class ObjectSpec:
     internal: InternalMass | None = None
     description: str = ""
     scales: tuple[float, ...] = (1.0,)  # allowed nominal scales (training list for the train cylinder)
+    start_axis_sign: float = 1.0       # +1: local +z along world +y (the translation direction); -1: reversed
+    start_shift: float = 0.0           # m along world y of the object origin from the pad centre (at scale 1)
 
 
 # The release's scale list (24 values; 0.84 and 0.88 are missing there too).
@@ -68,16 +70,17 @@ OBJECTS: dict[str, ObjectSpec] = {
             Part("box", (0.016, 0.0125, 0.15), pos=(0.0, 0.0, -0.035), mass=0.084, rgba=(0.6, 0.4, 0.2, 1)),
             Part("box", (0.10, 0.032, 0.035), pos=(0.0, 0.0, 0.15), mass=0.200, rgba=(0.5, 0.5, 0.55, 1)),
         ),
-        mass=0.284, half_length=0.185, rest_height=0.0125,
-        description="hammer: 37 x 6.4 x 20 cm, 284 g, COM near the head-handle joint"),
+        mass=0.284, half_length=0.185, rest_height=0.0125, start_axis_sign=-1.0, start_shift=0.053,
+        description="hammer: 37 x 6.4 x 20 cm, 284 g, COM near the head-handle joint; it starts with the "
+                    "handle on the pad and the head just past the index-side edge of the palm"),
     "screwdriver": ObjectSpec(
         name="screwdriver",
         parts=(
-            Part("box", (0.019, 0.027, 0.07), pos=(0.0, 0.0, -0.127), mass=0.130, rgba=(0.9, 0.8, 0.1, 1)),
+            Part("box", (0.027, 0.019, 0.07), pos=(0.0, 0.0, -0.127), mass=0.130, rgba=(0.9, 0.8, 0.1, 1)),
             Part("cylinder", (0.005, 0.127), pos=(0.0, 0.0, 0.070), mass=0.050, rgba=(0.7, 0.7, 0.7, 1)),
         ),
-        mass=0.180, half_length=0.197, rest_height=0.019,
-        description="screwdriver: 3.8 x 5.4 x 39.4 cm, 180 g, thick handle and thin shaft"),
+        mass=0.180, half_length=0.197, rest_height=0.019, start_shift=0.072,
+        description="screwdriver: 3.8 x 5.4 x 39.4 cm, 180 g, thick handle on the pad, thin shaft above it"),
     "bottle": ObjectSpec(
         name="bottle",
         parts=(Part("cylinder", (0.0325, 0.10), mass=1.0, rgba=(0.7, 0.9, 1.0, 0.6)),),

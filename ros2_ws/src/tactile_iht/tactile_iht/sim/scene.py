@@ -133,10 +133,14 @@ def pad_pose_world() -> tuple[np.ndarray, np.ndarray]:
 
 
 def object_start_pose(spec: ObjectSpec, scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """A resting pose on the pad: axis along world +y, centred over the pad. (pos (3,), quat wxyz (4,))."""
+    """A resting pose on the pad, axis along world +-y (spec.start_axis_sign), origin shifted along y
+    by spec.start_shift. (pos (3,), quat wxyz (4,))."""
     pad_pos, _ = pad_pose_world()
-    pos = pad_pos + np.array([0.0, 0.0, spec.rest_height * scale + 0.001])
-    quat = np.array([np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0])  # local z -> world +y
+    pos = pad_pos + np.array([0.0, spec.start_shift * scale, spec.rest_height * scale + 0.001])
+    if spec.start_axis_sign >= 0:
+        quat = np.array([np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0])  # local z -> world +y
+    else:
+        quat = np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])   # local z -> world -y
     return pos, quat
 
 
@@ -295,6 +299,7 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     spec.option.iterations = 20
     spec.option.ls_iterations = 10
     spec.compiler.autolimits = True
+    spec.compiler.degree = False  # every angle in this project is in radians
     _add_hand(spec, cfg)
     if cfg.object != "none":
         _add_object(spec, cfg)

@@ -1,0 +1,116 @@
+"""Paper-style figures: the z_hat t-SNE, the dispersion per group, the phase portraits."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from tactile_iht.constants import FINGERS, JOINT_NAMES
+
+from .gait import Sections
+from .rollout import Rollout
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")  # files only: no display on robots' log machines or CI
+    import matplotlib.pyplot as plt
+    plt.rcParams.update({"font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9,
+                         "legend.fontsize": 8, "savefig.dpi": 200})
+    return plt
+
+
+def _group_label(r: Rollout) -> str:
+    return f"{r.object} {r.tilt:g}°" if r.object else f"{r.tilt:g}°"
+
+
+def plot_tsne(y: np.ndarray, owner: np.ndarray, rollouts: Sequence[Rollout], path: Path) -> None:
+    """Two panels of the same embedding: coloured by policy, and by outcome; marker = object/tilt.
+
+    y: (N, 2) t-SNE coordinates; owner: (N,) index into ``rollouts``.
+    """
+    plt = _pyplot()
+    policies = list(dict.fromkeys(r.policy for r in rollouts))
+    groups = list(dict.fromkeys(_group_label(r) for r in rollouts))
+    markers = "osD^vP*Xh<>"
+    cmap = plt.get_cmap("tab10")
+    outcome_style = {True: ("success", "#2a9d3a"), False: ("failure", "#d62728"), None: ("unknown", "#8c8c8c")}
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), constrained_layout=True)
+    for panel, ax in enumerate(axes):
+        seen = set()
+        for i, r in enumerate(rollouts):
+            sel = owner == i
+            if not np.any(sel):
+                continue
+            if panel == 0:
+                label, color = r.policy, cmap(policies.index(r.policy) % 10)
+            else:
+                label, color = outcome_style[r.success]
+            marker = markers[groups.index(_group_label(r)) % len(markers)]
+            ax.scatter(y[sel, 0], y[sel, 1], s=6, color=color, marker=marker, alpha=0.6, linewidths=0,
+                       label=None if (label, marker) in seen else f"{label} · {_group_label(r)}")
+            seen.add((label, marker))
+        ax.set_xlabel("t-SNE 1 (a.u.)")
+        ax.set_ylabel("t-SNE 2 (a.u.)")
+        ax.set_title("$\\hat z_t$ coloured by policy" if panel == 0 else "$\\hat z_t$ coloured by outcome")
+        ax.legend(loc="best", markerscale=2.5, frameon=False, ncol=1 + len(seen) // 12)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_dispersion(rows: Sequence[dict], path: Path) -> None:
+    """Bar chart of the group dispersion with its confidence interval, bars coloured by success rate."""
+    plt = _pyplot()
+    labels = [f"{r['policy']}\n{r.get('object', '')} {r.get('tilt', 0.0):g}°" for r in rows]
+    d = np.array([r["dispersion"] for r in rows])
+    err = np.array([[r["dispersion"] - r["ci_low"] for r in rows], [r["ci_high"] - r["dispersion"] for r in rows]])
+    rate = np.array([r["success_rate"] for r in rows])
+    cmap = plt.get_cmap("RdYlGn")
+    colors = [cmap(x) if np.isfinite(x) else "#8c8c8c" for x in rate]
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.7 * len(rows) + 1.5), 3.6), constrained_layout=True)
+    ax.bar(np.arange(len(rows)), d, yerr=err, color=colors, capsize=3, edgecolor="k", linewidth=0.5)
+    ax.set_xticks(np.arange(len(rows)), labels, rotation=45, ha="right")
+    ax.set_ylabel("dispersion of $\\hat z_t$ (mean distance to centroid, latent units)")
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, 1))
+    fig.colorbar(sm, ax=ax, label="success rate")
+    ax.set_title("Extrinsics dispersion per group (bars: 95 % bootstrap CI)")
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_phase_portraits(pairs: Sequence[tuple[Rollout, Sections]], path: Path,
+                         direction: str = "down") -> None:
+    """Phase portraits (q, q_dot) of all 16 joints, one block of 4 x 4 panels per rollout.
+
+    pairs: two (rollout, sections) of different policies, shown side by side. Rows = fingers,
+    columns = the finger's joints; the section q_dot = 0 is drawn, its counted crossings marked.
+    """
+    plt = _pyplot()
+    n = len(pairs)
+    fig, axes = plt.subplots(4, 4 * n, figsize=(3.0 * 4 * n * 0.62, 8.4), constrained_layout=True)
+    axes = np.atleast_2d(axes)
+    arrow = "↓" if direction == "down" else "↑"
+    handles = None
+    for b, (r, s) in enumerate(pairs):
+        q = np.asarray(r.q)
+        for j in range(16):
+            ax = axes[j // 4, 4 * b + j % 4]
+            h1, = ax.plot(q[:, j], s.qdot[:, j], lw=0.5, color=f"C{b}", alpha=0.8, label="trajectory")
+            h2 = ax.axhline(0.0, color="k", lw=0.8, ls="--", label=f"Poincaré section $\\dot q = 0$ ({arrow})")
+            h3 = ax.scatter(s.points[j], np.zeros_like(s.points[j]), s=14, color="#d62728", zorder=3,
+                            label="section crossings")
+            sd = s.std[j]
+            ax.set_title(f"{JOINT_NAMES[j]}  σ = {sd * 1e3:.1f} mrad" if np.isfinite(sd) else
+                         f"{JOINT_NAMES[j]}  σ = n/a")
+            if j // 4 == 3:
+                ax.set_xlabel("q (rad)")
+            if j % 4 == 0:
+                ax.set_ylabel(f"{FINGERS[j // 4]}\n$\\dot q$ (rad/s)")
+            ax.tick_params(labelsize=7)
+            handles = [h1, h2, h3]
+        axes[0, 4 * b].annotate(f"{r.policy}  ({r.object} {r.tilt:g}°, {Path(r.name).name})",
+                                xy=(0, 1.25), xycoords="axes fraction", fontsize=11, fontweight="bold")
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
+    fig.savefig(path)
+    plt.close(fig)

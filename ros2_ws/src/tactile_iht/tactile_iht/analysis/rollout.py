@@ -1,0 +1,133 @@
+"""The per-rollout arrays every analysis works on, and their checks.
+
+A :class:`Rollout` is what one recording (robot bag) or one simulated evaluation episode gives:
+joint states in CAN order, the policy's estimated extrinsics z_hat, the outcome and the group
+labels. The bag loader (:mod:`.loader`) and the simulation evaluation both build these; the
+analyses (:mod:`.latent`, :mod:`.gait`) only ever see arrays.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional, Sequence
+
+import numpy as np
+
+from tactile_iht.constants import EXTRINSICS_DIM, EXTRINSICS_NAMES, JOINT_NAMES, NUM_JOINTS
+
+
+class InputError(ValueError):
+    """A recording or rollout cannot be used for one analysis; the message says what is missing."""
+
+
+@dataclasses.dataclass
+class Rollout:
+    """One rollout's arrays and labels.
+
+    Times are seconds on the rollout's own clock (any origin; the analyses only use differences).
+    ``q``/``qdot`` and ``z_hat`` may have different time bases (300 Hz joint states, 20 Hz policy):
+    ``t`` belongs to ``q``/``qdot``, ``t_z`` to ``z_hat`` (``None``: same as ``t``).
+    An array that the recording lacks is ``None``; the analysis that needs it then skips the
+    rollout with a message instead of failing the whole run.
+    """
+
+    name: str
+    """Recording path or episode id, used in every message and table."""
+    policy: str
+    """Policy label (group), e.g. ``S3-Axis`` or ``Proprio-Only``."""
+    object: str = ""
+    """Object label (group), e.g. ``hammer``."""
+    tilt: float = 0.0
+    """Hand tilt against gravity (group), deg."""
+    t: Optional[np.ndarray] = None
+    """Joint-state times: (T,) float64, s, strictly increasing."""
+    q: Optional[np.ndarray] = None
+    """Joint positions: (T, 16) float64, rad, CAN order (constants.JOINT_NAMES)."""
+    qdot: Optional[np.ndarray] = None
+    """Joint velocities: (T, 16) float64, rad/s, CAN order; ``None``: derive from ``q``."""
+    z_hat: Optional[np.ndarray] = None
+    """Estimated extrinsics: (Tz, 8) float64, the policy's latent units."""
+    t_z: Optional[np.ndarray] = None
+    """Times of ``z_hat``: (Tz,) float64, s; ``None``: ``z_hat`` is sampled at ``t``."""
+    success: Optional[bool] = None
+    """Outcome (paper: object translated > 0 mm within 120 s); ``None``: unknown."""
+    distance: Optional[float] = None
+    """Maximum object translation along the task axis, m (``None``: no object pose)."""
+    notes: list = dataclasses.field(default_factory=list)
+    """Non-fatal remarks from loading (e.g. the joint order changed within the recording)."""
+
+    @property
+    def group(self) -> tuple:
+        """(policy, object, tilt): the paper's grouping of rollouts."""
+        return (self.policy, self.object, float(self.tilt))
+
+
+def reorder_joints(values: np.ndarray, names: Sequence[str], what: str) -> np.ndarray:
+    """Reorder the last axis of ``values`` from the order of ``names`` to CAN order.
+
+    Raises :class:`InputError` naming the missing, unknown or duplicated joints: joint names are
+    the contract, an index is never trusted.
+    """
+    names = list(names)
+    if len(names) != len(set(names)):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise InputError(f"{what}: duplicated joint names {dup}")
+    missing = [n for n in JOINT_NAMES if n not in names]
+    if missing:
+        extra = [n for n in names if n not in JOINT_NAMES]
+        raise InputError(f"{what}: missing joints {missing}" + (f" (got unknown {extra})" if extra else "")
+                         + f"; expected the 16 names {JOINT_NAMES[0]}..{JOINT_NAMES[-1]}")
+    index = [names.index(n) for n in JOINT_NAMES]
+    return np.asarray(values)[..., index]
+
+
+def check_joint_states(r: Rollout) -> None:
+    """Raise :class:`InputError` unless ``r`` has usable joint states (t, q and optional qdot)."""
+    if r.t is None or r.q is None:
+        raise InputError(f"{r.name}: no joint states (needs t and q, (T, {NUM_JOINTS}) rad)")
+    t = np.asarray(r.t, dtype=np.float64)
+    q = np.asarray(r.q, dtype=np.float64)
+    if t.ndim != 1 or q.shape != (t.shape[0], NUM_JOINTS):
+        raise InputError(f"{r.name}: joint states have t {t.shape} and q {q.shape}; "
+                         f"expected (T,) and (T, {NUM_JOINTS})")
+    if t.shape[0] < 3:
+        raise InputError(f"{r.name}: only {t.shape[0]} joint-state samples")
+    if np.any(np.diff(t) <= 0):
+        raise InputError(f"{r.name}: joint-state times are not strictly increasing")
+    if not np.all(np.isfinite(q)):
+        raise InputError(f"{r.name}: joint positions contain NaN or inf")
+    if r.qdot is not None and np.shape(r.qdot) != q.shape:
+        raise InputError(f"{r.name}: qdot has shape {np.shape(r.qdot)}, expected {q.shape}")
+
+
+def check_extrinsics(r: Rollout) -> None:
+    """Raise :class:`InputError` unless ``r`` has usable z_hat ((Tz, 8), finite, Tz >= 2)."""
+    if r.z_hat is None or len(r.z_hat) == 0:
+        raise InputError(f"{r.name}: no estimated extrinsics z_hat "
+                         f"({EXTRINSICS_DIM} values {EXTRINSICS_NAMES[0]}..{EXTRINSICS_NAMES[-1]})")
+    z = np.asarray(r.z_hat, dtype=np.float64)
+    if z.ndim != 2 or z.shape[1] != EXTRINSICS_DIM:
+        raise InputError(f"{r.name}: z_hat has shape {z.shape}, expected (Tz, {EXTRINSICS_DIM})")
+    if z.shape[0] < 2:
+        raise InputError(f"{r.name}: only {z.shape[0]} z_hat sample(s); need at least 2")
+    if not np.all(np.isfinite(z)):
+        raise InputError(f"{r.name}: z_hat contains NaN or inf")
+
+
+def outcome_from_positions(t: np.ndarray, pos: np.ndarray, axis=(0.0, 1.0, 0.0),
+                           horizon_s: float = 120.0, threshold_m: float = 0.0) -> tuple[bool, float]:
+    """The paper's success and distance from object positions.
+
+    t: (N,) s; pos: (N, 3) m, world frame; axis: the desired translation direction (world +y in
+    this project's scene). Distance = the maximum displacement from the first pose along ``axis``
+    within ``horizon_s`` of the first pose; success = distance > ``threshold_m`` (paper: 0 mm).
+    Returns (success, distance_m).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    pos = np.asarray(pos, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) != len(t) or len(t) == 0:
+        raise InputError(f"object positions have shape {pos.shape} for {t.shape} times; expected (N, 3)")
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    keep = t - t[0] <= horizon_s
+    d = float(np.max((pos[keep] - pos[0]) @ a))
+    return d > threshold_m, d

@@ -1,0 +1,209 @@
+"""A rosbag2 directory writer (MCAP storage, metadata.yaml version 9 as ROS 2 Jazzy writes it)
+for messages that are already CDR-serialized (``rclpy.serialization.serialize_message`` or
+rosbags), so recording needs no deserialization and no ROS import here.
+
+Crash safety: messages go into MCAP chunks; a chunk is written to the file when it reaches
+``chunk_size`` bytes or ``flush_interval_s`` after its first message, whichever comes first. A
+writer that is killed leaves an MCAP without summary whose complete chunks every reader of this
+package (and ``mcap recover``) still reads; :meth:`BagWriter.close` writes the summary, the footer
+and metadata.yaml.
+
+Layout::
+
+    <path>/metadata.yaml
+    <path>/<name>_0.mcap
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from .types import message_definition, normalize_type, type_hash
+
+METADATA_VERSION = 9
+ROS_DISTRO = "jazzy"
+
+
+def qos_dict(reliability: str = "reliable", durability: str = "volatile", history: str = "keep_last",
+             depth: int = 10, liveliness: str = "automatic") -> dict[str, Any]:
+    """One offered QoS profile in the metadata.yaml v9 form (policy names as lower-case strings,
+    durations as {sec, nsec}; 'infinite' durations as the rmw default 0x7FFFFFFF s)."""
+    inf = {"sec": 2147483647, "nsec": 4294967295}
+    return {"history": history, "depth": int(depth), "reliability": reliability, "durability": durability,
+            "deadline": dict(inf), "lifespan": dict(inf), "liveliness": liveliness,
+            "liveliness_lease_duration": dict(inf), "avoid_ros_namespace_conventions": False}
+
+
+@dataclass
+class _Topic:
+    name: str
+    msgtype: str
+    channel_id: int
+    qos: list[dict[str, Any]]
+    rihs01: str
+    count: int = 0
+
+
+class BagWriter:
+    """Write serialized messages to a new rosbag2 directory.
+
+    ``path`` must not exist yet (as with ``ros2 bag record -o``). Use as a context manager or
+    call :meth:`close`; closing twice is harmless. Thread-safe (one lock around each write).
+
+    chunk_size: bytes of uncompressed messages per MCAP chunk. flush_interval_s: a chunk older
+    than this is written even if not full (bounds what a killed writer loses). compression:
+    "zstd", "lz4" or "none" (per chunk, inside the MCAP; metadata compression stays empty).
+    custom_data: string map stored in metadata.yaml (e.g. policy, object, tilt_deg labels).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, chunk_size: int = 1 << 20, flush_interval_s: float = 1.0,
+                 compression: str = "zstd", custom_data: Mapping[str, Any] | None = None) -> None:
+        from mcap.writer import CompressionType, Writer
+        if chunk_size < 1024:
+            raise ValueError(f"chunk_size must be >= 1024 bytes, got {chunk_size}")
+        if flush_interval_s <= 0:
+            raise ValueError(f"flush_interval_s must be > 0 s, got {flush_interval_s}")
+        kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in kinds:
+            raise ValueError(f"compression must be one of {sorted(kinds)}, got {compression!r}")
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"bag directory {self.path} already exists; choose a new output path")
+        self.path.mkdir(parents=True)
+        self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
+        self.file_name = f"{self.path.name}_0.mcap"
+        # Unbuffered: a finished chunk reaches the OS at once, so a SIGKILL loses at most the open chunk.
+        self._file = open(self.path / self.file_name, "wb", buffering=0)
+        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=kinds[compression])
+        self._mcap.start(profile="ros2", library="tactile_iht.io.BagWriter")
+        self._topics: dict[str, _Topic] = {}
+        self._schemas: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._flush_interval_ns = int(flush_interval_s * 1e9)
+        self._chunk_opened_ns: int | None = None
+        self._first_ns: int | None = None
+        self._last_ns: int | None = None
+        self.closed = False
+
+    # ------------------------------------------------------------------------------------------
+    def add_topic(self, topic: str, msgtype: str, qos_profiles: Sequence[Mapping[str, Any]] = (),
+                  msgdef: str | None = None) -> None:
+        """Register a topic before writing to it. msgtype: 'pkg/msg/Name'. qos_profiles: the
+        publishers' offered QoS (see :func:`qos_dict`). msgdef: ros2msg definition text; looked
+        up in the Jazzy type store when None."""
+        msgtype = normalize_type(msgtype)
+        with self._lock:
+            self._check_open()
+            if topic in self._topics:
+                if self._topics[topic].msgtype != msgtype:
+                    raise ValueError(f"topic {topic} already added with type {self._topics[topic].msgtype}, "
+                                     f"not {msgtype}")
+                return
+            if msgtype not in self._schemas:
+                text = msgdef if msgdef is not None else message_definition(msgtype)
+                self._schemas[msgtype] = self._mcap.register_schema(name=msgtype, encoding="ros2msg",
+                                                                    data=text.encode())
+            qos = [dict(q) for q in qos_profiles]
+            rihs = type_hash(msgtype)
+            chan = self._mcap.register_channel(
+                topic=topic, message_encoding="cdr", schema_id=self._schemas[msgtype],
+                metadata={"offered_qos_profiles": yaml.safe_dump(qos, sort_keys=False) if qos else "",
+                          "topic_type_hash": rihs})
+            self._topics[topic] = _Topic(topic, msgtype, chan, qos, rihs)
+
+    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Append one CDR-serialized message. log_time_ns: receive time, ns since the epoch
+        (the bag's time axis); publish_time_ns defaults to log_time_ns."""
+        with self._lock:
+            self._check_open()
+            t = self._topics.get(topic)
+            if t is None:
+                raise KeyError(f"topic {topic} was not added to the bag; call add_topic first")
+            log_time_ns = int(log_time_ns)
+            self._mcap.add_message(channel_id=t.channel_id, log_time=log_time_ns, data=bytes(data),
+                                   publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
+                                   sequence=t.count)
+            t.count += 1
+            self._first_ns = log_time_ns if self._first_ns is None else min(self._first_ns, log_time_ns)
+            self._last_ns = log_time_ns if self._last_ns is None else max(self._last_ns, log_time_ns)
+            now = time.monotonic_ns()
+            if self._chunk_opened_ns is None:
+                self._chunk_opened_ns = now
+            elif now - self._chunk_opened_ns >= self._flush_interval_ns:
+                self._flush_locked()
+
+    def flush(self) -> None:
+        """Write the open chunk now."""
+        with self._lock:
+            if not self.closed:
+                self._flush_locked()
+
+    def flush_if_due(self) -> None:
+        """Write the open chunk if it is older than flush_interval_s (a recorder timer calls this
+        so that a quiet topic's last messages reach the file too)."""
+        with self._lock:
+            if not self.closed and self._chunk_opened_ns is not None \
+                    and time.monotonic_ns() - self._chunk_opened_ns >= self._flush_interval_ns:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self._mcap.flush()
+        self._chunk_opened_ns = None
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages written per topic."""
+        return {name: t.count for name, t in self._topics.items()}
+
+    def close(self) -> Path:
+        """Finish the MCAP (summary, footer) and write metadata.yaml. Returns the bag directory."""
+        with self._lock:
+            if self.closed:
+                return self.path
+            self.closed = True
+            self._mcap.finish()
+            self._file.close()
+            meta = self.path / "metadata.yaml"
+            tmp = self.path / ".metadata.yaml.tmp"
+            tmp.write_text(yaml.safe_dump(self._metadata(), sort_keys=False))
+            os.replace(tmp, meta)
+            return self.path
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError(f"bag {self.path} is closed")
+
+    def _metadata(self) -> dict[str, Any]:
+        start = self._first_ns or 0
+        duration = (self._last_ns - self._first_ns) if self._first_ns is not None else 0
+        total = sum(t.count for t in self._topics.values())
+        topics = [{"topic_metadata": {"name": t.name, "type": t.msgtype, "serialization_format": "cdr",
+                                      "offered_qos_profiles": t.qos, "type_description_hash": t.rihs01},
+                   "message_count": t.count} for t in self._topics.values()]
+        return {"rosbag2_bagfile_information": {
+            "version": METADATA_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": int(duration)},
+            "starting_time": {"nanoseconds_since_epoch": int(start)},
+            "message_count": int(total),
+            "topics_with_message_count": topics,
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self.file_name],
+            "files": [{"path": self.file_name, "starting_time": {"nanoseconds_since_epoch": int(start)},
+                       "duration": {"nanoseconds": int(duration)}, "message_count": int(total)}],
+            "custom_data": dict(self.custom_data),
+            "ros_distro": ROS_DISTRO,
+        }}
