@@ -40,6 +40,34 @@ def qos_dict(reliability: str = "reliable", durability: str = "volatile", histor
             "liveliness_lease_duration": dict(inf), "avoid_ros_namespace_conventions": False}
 
 
+class _DirectFile:
+    """Write-through file for the MCAP writer: every write() reaches the OS before it returns
+    (mcap wraps raw files in a BufferedWriter it never flushes, so plain open() is not enough)."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self._pos = 0
+
+    def write(self, data) -> int:
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+            self._pos += n
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
 @dataclass
 class _Topic:
     name: str
@@ -79,7 +107,7 @@ class BagWriter:
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self.file_name = f"{self.path.name}_0.mcap"
         # Unbuffered: a finished chunk reaches the OS at once, so a SIGKILL loses at most the open chunk.
-        self._file = open(self.path / self.file_name, "wb", buffering=0)
+        self._file = _DirectFile(self.path / self.file_name)
         self._mcap = Writer(self._file, chunk_size=chunk_size, compression=kinds[compression])
         self._mcap.start(profile="ros2", library="tactile_iht.io.BagWriter")
         self._topics: dict[str, _Topic] = {}
