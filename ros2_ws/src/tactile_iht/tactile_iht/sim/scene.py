@@ -240,9 +240,6 @@ def _add_object(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
                     damping=obj.internal.damping)
         w.add_geom(name="object_internal_vis", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[obj.internal.radius * s, 0, 0],
                    mass=obj.internal.mass, contype=0, conaffinity=0, rgba=[0.1, 0.3, 0.9, 0.5])
-    if any(cfg.com_offset):
-        # Shift the shell's inertial frame: compiled later through ipos (see build_model).
-        pass
 
 
 @dataclass
@@ -320,9 +317,18 @@ def build_model(cfg: SceneConfig | None = None) -> mujoco.MjModel:
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
     if cfg.object != "none" and any(cfg.com_offset):
-        model.body_ipos[idx.obj_body] += np.asarray(cfg.com_offset, dtype=np.float64) * 1.0
-        mujoco.mj_setConst(model, mujoco.MjData(model))
+        set_body_com(model, idx.obj_body, model.body_ipos[idx.obj_body] + np.asarray(cfg.com_offset, dtype=np.float64))
     return model
+
+
+def set_body_com(model: mujoco.MjModel, body: int, ipos) -> None:
+    """Place a body's centre of mass at `ipos` (m, body frame) in a compiled model, in place (the
+    rotational inertia about the COM is kept). Clears the same-frame flags so MuJoCo stops assuming
+    that the COM is at the body origin. Randomizers keep the nominal ipos and pass nominal + offset."""
+    model.body_ipos[body] = np.asarray(ipos, dtype=np.float64)
+    model.body_sameframe[body] = 0
+    if hasattr(model, "body_simple"):
+        model.body_simple[body] = 0
 
 
 def reset_data(model: mujoco.MjModel, data: mujoco.MjData, hand_q: np.ndarray | None = None,

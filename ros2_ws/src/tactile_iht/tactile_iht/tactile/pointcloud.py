@@ -88,26 +88,19 @@ def _surfaces(gtype: int, size: np.ndarray) -> list[tuple[float, callable]]:
                      "supported: box, cylinder, capsule, sphere")
 
 
-def sample_object_cloud(model: mujoco.MjModel, n_points: int, seed: int = 0,
-                        body: str = "object") -> PointCloud:
-    """Sample n_points on the collision surface of `body` (every colliding geom of that body).
-
-    Raises ValueError if the body does not exist, has no colliding geoms or n_points < 16."""
+def sample_primitives(prims, n_points: int, seed: int = 0) -> PointCloud:
+    """Sample n_points area-uniformly over primitives given as (mjtGeom type, size (3,), pos (3,),
+    quat wxyz (4,)) in a common frame."""
     if n_points < 16:
         raise ValueError(f"n_points must be >= 16, got {n_points}")
-    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
-    if bid < 0:
-        raise ValueError(f"the scene has no body named {body!r}, so there is no point cloud to sample")
-    geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == bid
-             and (model.geom_contype[g] or model.geom_conaffinity[g])]
-    if not geoms:
-        raise ValueError(f"body {body!r} has no colliding geoms to sample a point cloud on")
     rng = np.random.default_rng(seed)
     surfaces = []
-    for g in geoms:
-        rot = quat_to_mat(model.geom_quat[g])
-        for area, f in _surfaces(int(model.geom_type[g]), model.geom_size[g]):
-            surfaces.append((area, f, rot, model.geom_pos[g].copy()))
+    for gtype, size, pos, quat in prims:
+        rot = quat_to_mat(np.asarray(quat, dtype=np.float64))
+        for area, f in _surfaces(int(gtype), np.asarray(size, dtype=np.float64)):
+            surfaces.append((area, f, rot, np.asarray(pos, dtype=np.float64)))
+    if not surfaces:
+        raise ValueError("no primitives to sample a point cloud on")
     areas = np.array([s[0] for s in surfaces])
     total = float(areas.sum())
     # Largest-remainder allocation of points to surfaces by area.
@@ -116,3 +109,19 @@ def sample_object_cloud(model: mujoco.MjModel, n_points: int, seed: int = 0,
     counts[np.argsort(raw - counts)[::-1][: n_points - counts.sum()]] += 1
     pts = [f(_lattice(c, rng)) @ rot.T + pos for (area, f, rot, pos), c in zip(surfaces, counts) if c > 0]
     return PointCloud(points=np.concatenate(pts).astype(np.float32), area=total)
+
+
+def sample_object_cloud(model: mujoco.MjModel, n_points: int = 500, seed: int = 0,
+                        body: str = "object") -> PointCloud:
+    """Sample n_points on the collision surface of `body` (every colliding geom of that body, in
+    the body frame). Raises ValueError if the body does not exist, has no colliding geoms or
+    n_points < 16."""
+    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+    if bid < 0:
+        raise ValueError(f"the scene has no body named {body!r}, so there is no point cloud to sample")
+    geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == bid
+             and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    if not geoms:
+        raise ValueError(f"body {body!r} has no colliding geoms to sample a point cloud on")
+    prims = [(model.geom_type[g], model.geom_size[g], model.geom_pos[g], model.geom_quat[g]) for g in geoms]
+    return sample_primitives(prims, n_points, seed)

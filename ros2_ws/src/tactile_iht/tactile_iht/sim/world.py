@@ -1,0 +1,238 @@
+"""One simulated world as the hardware would deliver it: the ROS-free core of ``sim_node``.
+
+A :class:`World` owns one MuJoCo scene (``sim.scene``) and advances it one physics step
+(1/300 s, the joint PD running inside the step as position actuators) per :meth:`World.step`.
+Each step reports which sensor streams are due, on the rates of the deployed hardware:
+
+- joint state (q, qdot, actuator torque), every step: 300 Hz;
+- tactile, when a 78 Hz sample boundary falls inside the step: the paper's skin model
+  (``tactile.skin``) fed with the object's velocity finite-differenced over the interval since
+  the previous tactile sample (what a 78 Hz sensor can know), thresholded to signs, or, in raw
+  mode, a magnetometer-like field (``tactile.field_model``) from the same continuous signals;
+- object pose, when a 240 Hz sample boundary falls inside the step (motion capture rate).
+
+Sample times lie on the physics grid, so the 78 Hz and 240 Hz streams have uneven spacing
+(3 or 4 steps, 1 or 2 steps) with the exact mean rate; every sample carries its own sim time.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .. import constants as C
+from ..tactile.pointcloud import sample_object_cloud
+from ..tactile.skin import SkinConfig, SkinModel, threshold
+from ..transforms import angular_velocity
+from .grasp import GraspResult, scripted_grasp
+from .objects import get_object
+from .scene import SceneConfig, SceneIndex, build_model, reset_data
+
+TACTILE_MODES = ("tactile", "raw")
+INITIAL_GRASPS = ("scripted", "none")
+
+
+@dataclass
+class WorldConfig:
+    """What the simulated world is: object, tilt, sensor output and start state."""
+
+    object: str = "cylinder"
+    """Object name (tactile_iht.sim.objects: cylinder, cylinder_train, hammer, screwdriver, bottle)."""
+    scale: float = 1.0
+    """Uniform object scale in [0.5, 1.5]."""
+    tilt_deg: float = 0.0
+    """Hand tilt in degrees, [-45, 45]; positive puts the translation direction (world +y) uphill."""
+    tactile_mode: str = "tactile"
+    """'tactile': thresholded signs (/reskin/tactile); 'raw': magnetometer-like field (/reskin/raw)."""
+    seed: int = 0
+    """Seed of the skin model's threshold and flip noise and of the field model; episode k uses seed + k."""
+    initial_grasp: str = "scripted"
+    """'scripted': start from the scripted palm-up grasp (sim.grasp); 'none': home pose, object on the pad."""
+    tactile_noise: bool = True
+    """Apply the skin model's 3 % flip noise to the signs (tactile mode)."""
+    field_noise: bool = True
+    """Apply the field model's white noise (raw mode)."""
+    n_points: int = 1000
+    """Object surface points for the skin model."""
+    friction: float = 1.0
+    """Sliding friction of hand and object."""
+
+    def __post_init__(self) -> None:
+        get_object(self.object)  # unknown names raise ValueError listing the allowed ones
+        if self.tactile_mode not in TACTILE_MODES:
+            raise ValueError(f"tactile_mode must be one of {TACTILE_MODES}, got {self.tactile_mode!r}")
+        if self.initial_grasp not in INITIAL_GRASPS:
+            raise ValueError(f"initial_grasp must be one of {INITIAL_GRASPS}, got {self.initial_grasp!r}")
+        if not (16 <= int(self.n_points) <= 20000):
+            raise ValueError(f"n_points must be in [16, 20000], got {self.n_points}")
+        self.scene_config().validate()
+
+    def scene_config(self) -> SceneConfig:
+        return SceneConfig(object=self.object, scale=float(self.scale), tilt_deg=float(self.tilt_deg),
+                           friction=float(self.friction))
+
+
+@dataclass
+class JointSample:
+    """t: sim time (s); q, qd, tau: (16,) CAN order, rad, rad/s, N*m (actuator force)."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+
+
+@dataclass
+class TactileSample:
+    """t: sim time (s); continuous: (16, 3) skin signals S (pad frame); signs: (16, 3) float32
+    (sx, sy in {-1,0,1}, sz in {0,1}), always computed (the reference for raw mode); field:
+    (16, 3) tesla in magnetometer axes and temperature (16,) deg C in raw mode, else None."""
+
+    t: float
+    continuous: np.ndarray
+    signs: np.ndarray
+    clean_signs: np.ndarray
+    field: np.ndarray | None = None
+    temperature: np.ndarray | None = None
+
+
+@dataclass
+class PoseSample:
+    """t: sim time (s); pos (3,) m and quat (4,) wxyz of the object body in the world."""
+
+    t: float
+    pos: np.ndarray
+    quat: np.ndarray
+
+
+@dataclass
+class Tick:
+    """What one physics step produced. joints is always set; tactile / pose when due."""
+
+    step: int
+    joints: JointSample
+    tactile: TactileSample | None = None
+    pose: PoseSample | None = None
+
+
+def _field_model(seed: int):
+    """The drivers' field model (raw mode), imported lazily so tactile mode never needs it."""
+    from ..tactile.field_model import FieldModel, FieldModelConfig
+    return FieldModel, FieldModelConfig
+
+
+class World:
+    """One MuJoCo world stepped at 1/300 s. Not thread-safe: one thread calls step/reset/set_target."""
+
+    def __init__(self, cfg: WorldConfig | None = None) -> None:
+        self.cfg = cfg or WorldConfig()
+        self.model = build_model(self.cfg.scene_config())
+        self.data = mujoco.MjData(self.model)
+        self.idx = SceneIndex.of(self.model)
+        self.dt = float(self.model.opt.timestep)
+        cloud = sample_object_cloud(self.model, int(self.cfg.n_points), seed=self.cfg.seed)
+        self.skin = SkinModel(cloud.points[None], np.array([cloud.area]), SkinConfig(modality="s3_axis"),
+                              seed=self.cfg.seed)
+        self.field = None
+        self._field_noise = None
+        if self.cfg.tactile_mode == "raw":
+            FieldModel, FieldModelConfig = _field_model(self.cfg.seed)
+            fcfg = FieldModelConfig() if self.cfg.field_noise else FieldModelConfig(noise_t=[0.0, 0.0, 0.0])
+            self.field = FieldModel(fcfg, seed=self.cfg.seed)
+        self.episode = -1
+        self.grasp: GraspResult | None = None
+        self.reset()
+
+    # -------------------------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Sim time since the last reset, s (exact multiple of the physics step)."""
+        return self.n_step * self.dt
+
+    @property
+    def target(self) -> np.ndarray:
+        """Current joint targets (16,) rad, CAN order."""
+        return self.data.ctrl[self.idx.act_hand].copy()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode: the initial grasp (or home pose), fresh skin noise, time 0.
+        seed: the noise seed for this episode (default cfg.seed + episode index)."""
+        self.episode += 1
+        s = self.cfg.seed + self.episode if seed is None else int(seed)
+        self.rng = np.random.default_rng(s)
+        self.skin.rng = np.random.default_rng([s, 1])
+        self.skin.resample_noise()
+        if self.field is not None:
+            self.field.reset(s)
+        if self.cfg.initial_grasp == "scripted":
+            self.grasp = scripted_grasp(self.model, self.data)
+        else:
+            reset_data(self.model, self.data)
+            self.grasp = None
+        self.data.time = 0.0
+        self.n_step = 0
+        self._last_tactile_t = 0.0
+        b = self.idx.obj_body
+        self._last_obj_pos = self.data.xpos[b].copy()
+        self._last_obj_quat = self.data.xquat[b].copy()
+
+    def set_target(self, q_target: np.ndarray) -> None:
+        """Joint position targets (16,) rad, CAN order; clipped to the joint limits (as the driver
+        does). Non-finite targets raise ValueError and leave the previous targets in place."""
+        q = np.asarray(q_target, dtype=np.float64)
+        if q.shape != (C.NUM_JOINTS,):
+            raise ValueError(f"joint target must have shape ({C.NUM_JOINTS},), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError(f"non-finite joint target {q.tolist()}")
+        self.data.ctrl[self.idx.act_hand] = np.clip(q, C.JOINT_LOWER, C.JOINT_UPPER)
+
+    # -------------------------------------------------------------------------------------------
+    @staticmethod
+    def _due(n: int, hz: float, dt: float) -> bool:
+        """True if a sample boundary k/hz lies in ((n-1)*dt, n*dt] (integer arithmetic on the grid)."""
+        per = 1.0 / (hz * dt)  # physics steps per sample, e.g. 300/78 = 3.846
+        return int(np.floor(n / per + 1e-9)) > int(np.floor((n - 1) / per + 1e-9))
+
+    def step(self) -> Tick:
+        """One physics step (the PD inside it), then the samples that fall due."""
+        mujoco.mj_step(self.model, self.data)
+        self.n_step += 1
+        n, t, d, ix = self.n_step, self.time, self.data, self.idx
+        tick = Tick(step=n, joints=JointSample(t, d.qpos[ix.qpos_hand].copy(), d.qvel[ix.dof_hand].copy(),
+                                               d.actuator_force[ix.act_hand].copy()))
+        if self._due(n, C.RESKIN_HZ, self.dt):
+            tick.tactile = self.sense(t)
+        if self._due(n, C.MOCAP_HZ, self.dt):
+            b = ix.obj_body
+            tick.pose = PoseSample(t, d.xpos[b].copy(), d.xquat[b].copy())
+        return tick
+
+    def sense(self, t: float) -> TactileSample:
+        """A tactile sample now, with the object's velocity finite-differenced since the previous one."""
+        d, b = self.data, self.idx.obj_body
+        pos, quat = d.xpos[b].copy(), d.xquat[b].copy()
+        h = max(t - self._last_tactile_t, self.dt)
+        lin = (pos - self._last_obj_pos) / h
+        ang = angular_velocity(self._last_obj_quat, quat, h)
+        self._last_tactile_t, self._last_obj_pos, self._last_obj_quat = t, pos, quat
+        args = (pos[None], d.xmat[b].reshape(1, 3, 3), d.xpos[self.idx.pad_body][None],
+                d.xmat[self.idx.pad_body].reshape(1, 3, 3), lin[None], ang[None])
+        cont = self.skin.continuous(*args)[0]
+        clean = threshold(cont, self.skin.cfg.eps)
+        sample = TactileSample(t, cont, clean, clean)
+        if self.field is not None:
+            sample.field, sample.temperature = self.field.sample(cont.astype(np.float64))
+        elif self.cfg.tactile_noise:
+            from ..tactile.skin import add_flip_noise
+            sample.signs = add_flip_noise(clean, "s3_axis", self.skin.cfg.flip_prob, self.skin.rng)
+        return sample
+
+    def object_pose(self) -> PoseSample:
+        b = self.idx.obj_body
+        return PoseSample(self.time, self.data.xpos[b].copy(), self.data.xquat[b].copy())
+
+    def joint_sample(self) -> JointSample:
+        d, ix = self.data, self.idx
+        return JointSample(self.time, d.qpos[ix.qpos_hand].copy(), d.qvel[ix.dof_hand].copy(),
+                           d.actuator_force[ix.act_hand].copy())
