@@ -1,1 +1,15 @@
-sim_node: {ros__parameters: {}}
+# sim_node parameters (SimNodeConfig in sim_bridge/sim_node.py; WorldConfig in tactile_iht/sim/world.py).
+sim_node:
+  ros__parameters:
+    object: cylinder            # cylinder | cylinder_train | hammer | screwdriver | bottle
+    scale: 1.0
+    tilt_deg: 0.0               # + puts the translation direction (world +y) uphill
+    tactile_mode: tactile       # tactile -> /reskin/tactile ; raw -> /reskin/raw (run binarizer_node)
+    seed: 0
+    initial_grasp: scripted     # scripted | none
+    tactile_noise: true
+    field_noise: true
+    n_points: 1000
+    friction: 1.0
+    real_time_factor: 1.0       # 0 = as fast as possible
+    start_paused_s: 0.0

@@ -1,17 +1,212 @@
-"""sim_node (placeholder until its issue lands): starts, spins, shuts down cleanly."""
+"""sim_node: the MuJoCo world (tactile_iht.sim.world) standing in for reskin_node + allegro_node.
+
+Subscribes /allegro/joint_cmd (by joint name, reliable depth 1). Publishes /allegro/joint_states
+(300 Hz), /reskin/tactile or /reskin/raw (78 Hz, `tactile_mode`), /object/pose (240 Hz, world),
+/clock (every physics step) and /diagnostics (1 Hz). Service ~/reset (std_srvs/Trigger).
+
+Physics runs in its own thread against a monotonic deadline (executor timers cannot hold 300 Hz
+in rclpy) and publishes from there; the executor thread only receives commands and serves reset.
+Stamps are sim time; other nodes run with use_sim_time.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, PointCloud2
+from std_srvs.srv import Trigger
 
-from tactile_iht.rosutil import run_node
+from tactile_iht import constants as C
+from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError, check_unknown_parameters,
+                                 declare_config, joint_state_msg, joint_vector, raw_cloud, stamp_from_seconds,
+                                 tactile_cloud)
+from tactile_iht.sim.world import World, WorldConfig
+from tactile_iht.transforms import wxyz_to_xyzw
 
 
-class Placeholder(Node):
+@dataclass
+class SimNodeConfig(WorldConfig):
+    """sim_node parameters: the world (WorldConfig fields) plus pacing."""
+
+    real_time_factor: float = 1.0
+    """Sim seconds per wall second; 0 = as fast as possible (consumers follow /clock)."""
+    start_paused_s: float = 0.0
+    """Wall seconds to hold time at 0 after start-up (lets subscribers connect before t advances)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not (0.0 <= float(self.real_time_factor) <= 100.0):
+            raise ValueError(f"real_time_factor must be in [0, 100] (0 = as fast as possible), got {self.real_time_factor}")
+        if not (0.0 <= float(self.start_paused_s) <= 60.0):
+            raise ValueError(f"start_paused_s must be in [0, 60] s, got {self.start_paused_s}")
+
+
+def _world_config(cfg: SimNodeConfig) -> WorldConfig:
+    import dataclasses
+    return WorldConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(WorldConfig)})
+
+
+class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("sim_node")
-        self.get_logger().info("sim_node started (placeholder)")
+        self.cfg = declare_config(self, SimNodeConfig)
+        check_unknown_parameters(self)
+        self.world = World(_world_config(self.cfg))
+        raw = self.cfg.tactile_mode == "raw"
+        self.pub_js = self.create_publisher(JointState, C.TOPIC_JOINT_STATES, SENSOR_QOS)
+        self.pub_tac = self.create_publisher(PointCloud2, C.TOPIC_RESKIN_RAW if raw else C.TOPIC_RESKIN_TACTILE, SENSOR_QOS)
+        self.pub_pose = self.create_publisher(PoseStamped, C.TOPIC_OBJECT_POSE, SENSOR_QOS)
+        self.pub_clock = self.create_publisher(Clock, C.TOPIC_CLOCK, DEFAULT_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
+        self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self._lock = threading.Lock()
+        self._cmd: np.ndarray | None = None
+        self._bad_cmds = 0
+        self._last_bad = ""
+        self._reset_req = threading.Event()
+        self._reset_done = threading.Event()
+        self._stop = threading.Event()
+        self._clock_base = 0.0  # sim time of earlier episodes: /clock never goes backwards
+        self._counts = {"joint_states": 0, "tactile": 0, "pose": 0, "cmds": 0}
+        self._step_s: deque[float] = deque(maxlen=600)
+        self._overruns = 0
+        g = self.world.grasp
+        self.get_logger().info(
+            f"sim_node: object {self.cfg.object} tilt {self.cfg.tilt_deg} deg, {self.cfg.tactile_mode} mode, "
+            f"grasp {self.cfg.initial_grasp}{' touching ' + ','.join(g.touching) if g else ''}, "
+            f"real_time_factor {self.cfg.real_time_factor}")
+        self._thread = threading.Thread(target=self._run, name="sim_physics", daemon=True)
+        self._thread.start()
+
+    # ---------------------------------------------------------------------------------- executor
+    def _on_cmd(self, msg: JointState) -> None:
+        try:
+            q = joint_vector(msg, "position")
+        except JointOrderError as e:
+            with self._lock:
+                self._bad_cmds += 1
+                self._last_bad = str(e)
+            self.get_logger().warning(f"ignoring joint command: {e}", throttle_duration_sec=2.0)
+            return
+        with self._lock:
+            self._cmd = q
+            self._counts["cmds"] += 1
+
+    def _on_reset(self, request, response):
+        self._reset_done.clear()
+        self._reset_req.set()
+        ok = self._reset_done.wait(10.0)
+        response.success = bool(ok)
+        response.message = (f"episode {self.world.episode} started at sim time {self._clock_base:.3f} s"
+                            if ok else "physics thread did not reset within 10 s")
+        return response
+
+    # ---------------------------------------------------------------------------------- physics
+    def _publish(self, tick, t_ros: float) -> None:
+        stamp = stamp_from_seconds(t_ros)
+        j = tick.joints
+        self.pub_js.publish(joint_state_msg(stamp, j.q, j.qd, j.tau))
+        self._counts["joint_states"] += 1
+        if tick.tactile is not None:
+            s = tick.tactile
+            msg = raw_cloud(stamp, s.field, s.temperature) if s.field is not None else tactile_cloud(stamp, s.signs)
+            self.pub_tac.publish(msg)
+            self._counts["tactile"] += 1
+        if tick.pose is not None:
+            p = PoseStamped()
+            p.header.stamp = stamp
+            p.header.frame_id = C.FRAME_WORLD
+            p.pose.position.x, p.pose.position.y, p.pose.position.z = (float(v) for v in tick.pose.pos)
+            x, y, z, w = (float(v) for v in wxyz_to_xyzw(tick.pose.quat))
+            p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w = x, y, z, w
+            self.pub_pose.publish(p)
+            self._counts["pose"] += 1
+        # /clock last: a node whose timer fires on this time step finds the samples stamped
+        # with it already sent.
+        self.pub_clock.publish(Clock(clock=stamp))
+
+    def _run(self) -> None:
+        """Step, publish, sleep to the next deadline; resynchronise after a stall of > 0.1 s."""
+        rtf = float(self.cfg.real_time_factor)
+        period = self.world.dt / rtf if rtf > 0 else 0.0
+        # Hold time at 0 while subscribers connect: publish the start state at t = 0 meanwhile.
+        t_end_pause = time.monotonic() + self.cfg.start_paused_s
+        while not self._stop.is_set() and time.monotonic() < t_end_pause:
+            self.pub_clock.publish(Clock(clock=stamp_from_seconds(0.0)))
+            time.sleep(0.05)
+        deadline = time.monotonic()
+        last_diag = deadline
+        last_counts = dict(self._counts)
+        while not self._stop.is_set():
+            if self._reset_req.is_set():
+                self._clock_base += self.world.time
+                self.world.reset()
+                with self._lock:
+                    self._cmd = None
+                self._reset_req.clear()
+                self._reset_done.set()
+            with self._lock:
+                cmd, self._cmd = self._cmd, None
+            if cmd is not None:
+                self.world.set_target(cmd)  # joint_vector already rejected non-finite values
+            t0 = time.perf_counter()
+            tick = self.world.step()
+            try:
+                self._publish(tick, self._clock_base + tick.joints.t)
+            except Exception:  # the context was shut down under us (SIGINT): stop quietly
+                if self._stop.is_set() or not self.context.ok():
+                    return
+                raise
+            self._step_s.append(time.perf_counter() - t0)
+            now = time.monotonic()
+            if now - last_diag >= 1.0:
+                self._diagnostics(now - last_diag, last_counts)
+                last_diag, last_counts = now, dict(self._counts)
+            if period > 0:
+                deadline += period
+                delay = deadline - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -0.1:
+                    self._overruns += 1
+                    deadline = time.monotonic()
+
+    def _diagnostics(self, span: float, last: dict) -> None:
+        rates = {k: (self._counts[k] - last[k]) / span for k in self._counts}
+        steps = np.asarray(self._step_s) * 1e3
+        with self._lock:
+            bad, last_bad = self._bad_cmds, self._last_bad
+        st = DiagnosticStatus(name="sim_node: world", hardware_id=f"mujoco:{self.cfg.object}")
+        st.level = DiagnosticStatus.OK if bad == 0 and self._overruns == 0 else DiagnosticStatus.WARN
+        st.message = "running" if st.level == DiagnosticStatus.OK else (
+            f"{bad} bad joint commands (last: {last_bad})" if bad else f"{self._overruns} pacing overruns")
+        values = {f"rate_{k}_hz": f"{v:.1f}" for k, v in rates.items()}
+        values.update(sim_time_s=f"{self._clock_base + self.world.time:.3f}", episode=str(self.world.episode),
+                      step_ms_p50=f"{np.percentile(steps, 50):.3f}" if steps.size else "nan",
+                      step_ms_p99=f"{np.percentile(steps, 99):.3f}" if steps.size else "nan",
+                      overruns=str(self._overruns), bad_commands=str(bad))
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = stamp_from_seconds(self._clock_base + self.world.time)
+        self.pub_diag.publish(arr)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
 
 
 def main(args=None) -> int:
-    return run_node(Placeholder, args)
+    from tactile_iht.rosutil import run_node
+    return run_node(SimNode, args)
 
 
 if __name__ == "__main__":

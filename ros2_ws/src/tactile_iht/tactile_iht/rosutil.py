@@ -35,15 +35,19 @@ DEFAULT_QOS = QoSProfile(depth=10)
 # ---------------------------------------------------------------------------------------------
 # Dataclass config <-> ROS parameters (dotted names for nesting, descriptions from docstrings).
 def _field_docs(cls) -> dict[str, str]:
-    """Attribute docstrings (the string literal right after a field) of a dataclass."""
+    """Attribute docstrings (the string literal right after a field) of a dataclass and of the
+    dataclasses it inherits from (a subclass's own docstrings win)."""
     import ast
     import inspect
     import textwrap
+    docs: dict[str, str] = {}
+    for base in reversed(cls.__mro__[1:]):
+        if dataclasses.is_dataclass(base):
+            docs.update(_field_docs(base))
     try:
         tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     except (OSError, TypeError):
-        return {}
-    docs: dict[str, str] = {}
+        return docs
     body = tree.body[0].body if tree.body else []
     for a, b in zip(body, body[1:]):
         if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr) \
@@ -95,6 +99,18 @@ def declare_config(node: Node, cls: type[T], prefix: str = "") -> T:
         return cls(**kwargs)
     except (TypeError, ValueError) as e:
         raise ValueError(f"bad parameter for {node.get_name()} ({prefix or cls.__name__}): {e}") from e
+
+
+def check_unknown_parameters(node: Node) -> None:
+    """Raise ValueError naming every parameter given to `node` (YAML or command line) that it did
+    not declare, with the declared names, so a typo cannot silently fall back to a default.
+    Call after declaring everything (qos_overrides.* entries are ignored)."""
+    given = set(getattr(node, "_parameter_overrides", {}))
+    declared = set(node._parameters)  # noqa: SLF001 (rclpy has no public "is declared" listing)
+    unknown = sorted(n for n in given - declared if not n.startswith("qos_overrides."))
+    if unknown:
+        raise ValueError(f"unknown parameter(s) for {node.get_name()}: {unknown}; "
+                         f"declared: {sorted(declared)}")
 
 
 # ---------------------------------------------------------------------------------------------
