@@ -1,17 +1,145 @@
-"""recorder_node (placeholder until its issue lands): starts, spins, shuts down cleanly."""
+"""recorder_node: records the graph's topics to a rosbag2 directory (MCAP), like
+``ros2 bag record``, through tactile_iht.io.BagWriter.
+
+Each topic is subscribed once a publisher exists, with a QoS adapted to its publishers (best
+effort if any publisher is best effort, transient local only if all are) and a deep queue;
+messages arrive serialized (``raw=True``) and are written as they are, never deserialized.
+SIGINT / SIGTERM close the bag (summary + metadata.yaml); a SIGKILL leaves an MCAP readable up
+to its last chunk (chunks reach the file at least every ``flush_interval_s``).
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import time
+from dataclasses import dataclass
+
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from tactile_iht.rosutil import run_node
+from tactile_iht.io import TOPIC_TYPES, BagWriter, qos_dict
+from tactile_iht.rosutil import declare_config, run_node
 
 
-class Placeholder(Node):
+@dataclass
+class RecorderConfig:
+    output: str = ""
+    """Bag directory to create (must not exist); "" = ./rosbag2_<YYYY_MM_DD-HH_MM_SS> in the working directory."""
+    topics: tuple[str, ...] = tuple(TOPIC_TYPES)
+    """Topics to record (default: the contract topics, /policy/extrinsics and /policy/action)."""
+    labels: str = ""
+    """Comma-separated key=value pairs stored in metadata.yaml custom_data, e.g. "policy=s3_axis,object=cylinder,tilt_deg=0"."""
+    queue_depth: int = 1000
+    """Subscription history depth: messages the executor may fall behind by before any is dropped."""
+    chunk_size: int = 1 << 20
+    """MCAP chunk size, bytes (uncompressed)."""
+    flush_interval_s: float = 1.0
+    """A chunk older than this is written to the file even if not full (what a SIGKILL can lose), s."""
+    compression: str = "zstd"
+    """MCAP chunk compression: zstd, lz4 or none."""
+    discovery_period_s: float = 0.5
+    """How often to look for publishers of topics not yet subscribed, s."""
+
+    def __post_init__(self) -> None:
+        if not self.topics or any(not t.startswith("/") for t in self.topics):
+            raise ValueError(f"topics must be absolute topic names, got {list(self.topics)}")
+        if self.queue_depth < 1:
+            raise ValueError(f"queue_depth must be >= 1, got {self.queue_depth}")
+        parse_labels(self.labels)
+
+
+def parse_labels(text: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"labels must be key=value pairs separated by commas, got {item!r} in {text!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _qos_name(policy) -> str:
+    return policy.name.lower()
+
+
+def _message_class(msgtype: str):
+    pkg, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder_node")
-        self.get_logger().info("recorder_node started (placeholder)")
+        self.cfg = declare_config(self, RecorderConfig)
+        out = self.cfg.output or os.path.join(os.getcwd(), time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
+        self.writer = BagWriter(out, chunk_size=self.cfg.chunk_size, flush_interval_s=self.cfg.flush_interval_s,
+                                compression=self.cfg.compression, custom_data=parse_labels(self.cfg.labels))
+        self._subs: dict[str, tuple[object, str]] = {}  # topic -> (subscription, reliability)
+        self._types: dict[str, str] = {}
+        self.create_timer(self.cfg.discovery_period_s, self._discover)
+        self.create_timer(min(0.5, self.cfg.flush_interval_s), self.writer.flush_if_due)
+        self.get_logger().info(f"recording {len(self.cfg.topics)} topics to {self.writer.path}")
+        self._discover()
+
+    def _adapted_qos(self, topic: str) -> tuple[QoSProfile, list[dict], str] | None:
+        pubs = self.get_publishers_info_by_topic(topic)
+        if not pubs:
+            return None
+        profiles = [p.qos_profile for p in pubs]
+        best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in profiles)
+        transient = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in profiles)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.cfg.queue_depth,
+                         reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+        offered = [qos_dict(_qos_name(q.reliability), _qos_name(q.durability), _qos_name(q.history), q.depth,
+                            _qos_name(q.liveliness)) for q in profiles]
+        return qos, offered, _qos_name(qos.reliability)
+
+    def _discover(self) -> None:
+        graph = dict(self.get_topic_names_and_types())
+        for topic in self.cfg.topics:
+            adapted = self._adapted_qos(topic)
+            if adapted is None:
+                continue
+            qos, offered, reliability = adapted
+            if topic in self._subs:
+                if self._subs[topic][1] == "reliable" and reliability != "reliable":
+                    # A best-effort publisher joined: a reliable subscription would never match it.
+                    self.get_logger().warn(f"{topic}: a best-effort publisher appeared; resubscribing best effort")
+                    self.destroy_subscription(self._subs.pop(topic)[0])
+                else:
+                    continue
+            msgtype = TOPIC_TYPES.get(topic) or next(iter(graph.get(topic, [])), "")
+            if topic in graph and msgtype not in graph[topic]:
+                self.get_logger().error(f"{topic} is published as {graph[topic]}, expected {msgtype}; not recorded")
+                continue
+            try:
+                cls = _message_class(msgtype)
+            except (ImportError, AttributeError, ValueError) as e:
+                self.get_logger().error(f"{topic}: cannot load message type {msgtype!r} ({e}); not recorded")
+                continue
+            self.writer.add_topic(topic, msgtype, offered)
+            self._types[topic] = msgtype
+            sub = self.create_subscription(cls, topic, self._callback(topic), qos, raw=True)
+            self._subs[topic] = (sub, reliability)
+            self.get_logger().info(f"recording {topic} [{msgtype}] ({reliability}, depth {self.cfg.queue_depth})")
+
+    def _callback(self, topic: str):
+        write, clock = self.writer.write, self.get_clock()
+
+        def on_message(data: bytes, info) -> None:
+            write(topic, data, clock.now().nanoseconds, info.get("source_timestamp") or None)
+        return on_message
+
+    def close(self) -> None:
+        path = self.writer.close()
+        counts = self.writer.message_counts
+        # print, not the logger: after SIGINT/SIGTERM the context is shut down and /rosout is gone.
+        print(f"[recorder_node] bag closed: {path} ({sum(counts.values())} messages: {counts})", flush=True)
 
 
 def main(args=None) -> int:
-    return run_node(Placeholder, args)
+    return run_node(RecorderNode, args)
 
 
 if __name__ == "__main__":
