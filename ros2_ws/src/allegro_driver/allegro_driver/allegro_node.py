@@ -1,17 +1,136 @@
-"""allegro_node (placeholder until its issue lands): starts, spins, shuts down cleanly."""
-from rclpy.node import Node
+"""allegro_node: the Allegro Hand V4 over CAN, as a lifecycle node (configure = bus up, hand info
+and a full position set; activate = torque allowed; deactivate = zero torque), with the 300 Hz PD
+in its own thread (tactile_iht.hw.allegro_hand). /allegro/joint_cmd (targets by joint name) in,
+/allegro/joint_states (rad, rad/s, commanded N*m) out at the PD rate, /diagnostics at 1 Hz.
 
-from tactile_iht.rosutil import run_node
+With auto_configure/auto_activate (defaults) it brings itself up without a lifecycle manager and
+retries configure every retry_s while the bus or the hand is missing. Parameter errors (bad gains,
+unknown can_interface, ...) stop it at start with a message naming the parameter; no torque is
+ever sent before configure succeeded. Every exit path sends zero torque -> System OFF -> period 0.
+"""
+from __future__ import annotations
+
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.lifecycle import Node as LifecycleNode
+from rclpy.lifecycle import State, TransitionCallbackReturn
+from sensor_msgs.msg import JointState
+
+from tactile_iht import constants as C
+from tactile_iht.hw.allegro_hand import AllegroConfig, AllegroHand, CommandError, ConfigureError, HandState
+from tactile_iht.hw.can_transport import PythonCanTransport
+from tactile_iht.rosutil import (COMMAND_QOS, SENSOR_QOS, JointOrderError, declare_config, joint_state_msg,
+                                 joint_vector, run_node, stamp_from_seconds)
 
 
-class Placeholder(Node):
+class AllegroNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__("allegro_node")
-        self.get_logger().info("allegro_node started (placeholder)")
+        self.cfg = declare_config(self, AllegroConfig)
+        sys.setswitchinterval(self.cfg.gil_switch_interval_s)
+        self.hand = AllegroHand(self.cfg, self._transport, on_state=self._publish_state, log=self._log)
+        self.state_pub = self.create_publisher(JointState, C.TOPIC_JOINT_STATES, SENSOR_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, 10)
+        self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
+        self.create_timer(self.cfg.diagnostics_period_s, self._diagnostics)
+        self._last_cfg_error = ""
+        if self.cfg.auto_configure:
+            self._auto = self.create_timer(self.cfg.retry_s, self._auto_bringup)
+            self._first = self.create_timer(0.05, self._first_bringup)
+
+    def _transport(self) -> PythonCanTransport:
+        c = self.cfg
+        kw = {"port": c.can_udp_port} if c.can_interface == "udp_multicast" else {}
+        return PythonCanTransport(c.can_interface, c.can_channel, c.can_bitrate, **kw)
+
+    def _log(self, level: str, msg: str) -> None:
+        lg = self.get_logger()
+        {"info": lg.info, "warn": lambda m: lg.warning(m, throttle_duration_sec=2.0), "error": lg.error}[level](msg)
+
+    # --- lifecycle -------------------------------------------------------------------------
+    def _lifecycle_state(self) -> str:
+        return self._state_machine.current_state[1]
+
+    def _first_bringup(self) -> None:
+        self._first.cancel()
+        self._auto_bringup()
+
+    def _auto_bringup(self) -> None:
+        if self._lifecycle_state() == "unconfigured":
+            self.trigger_configure()
+        if self.cfg.auto_activate and self._lifecycle_state() == "inactive" and self.hand.state == AllegroHand.INACTIVE:
+            self.trigger_activate()
+
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        try:
+            self.hand.configure()
+        except (OSError, ConfigureError) as e:
+            self._last_cfg_error = str(e)
+            self.get_logger().error(f"configure failed: {e}; retrying in {self.cfg.retry_s:g} s",
+                                    throttle_duration_sec=10.0)
+            return TransitionCallbackReturn.FAILURE
+        self._last_cfg_error = ""
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        try:
+            self.hand.activate()
+        except ConfigureError as e:
+            self.get_logger().error(f"activate refused: {e}")
+            return TransitionCallbackReturn.FAILURE
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        self.hand.deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        self.hand.cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        self.hand.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: State) -> TransitionCallbackReturn:
+        self.hand.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def close(self) -> None:
+        self.hand.close()
+
+    # --- topics ----------------------------------------------------------------------------
+    def _on_cmd(self, msg: JointState) -> None:
+        try:
+            self.hand.set_command(joint_vector(msg, "position"))
+        except (JointOrderError, CommandError) as e:
+            self.hand.counters["rejected_commands"] += isinstance(e, JointOrderError)
+            self.get_logger().warning(f"rejected joint command: {e}", throttle_duration_sec=1.0)
+
+    def _publish_state(self, s: HandState) -> None:
+        self.state_pub.publish(joint_state_msg(stamp_from_seconds(s.stamp), s.position, s.velocity, s.effort))
+
+    def _diagnostics(self) -> None:
+        s = self.hand.stats()
+        st = DiagnosticStatus(name=f"{self.get_name()}: Allegro V4 {self.cfg.can_interface}:{self.cfg.can_channel}",
+                              hardware_id=str(s.get("serial", self.cfg.can_channel)))
+        if s["state"] == AllegroHand.FAULT:
+            st.level, st.message = DiagnosticStatus.ERROR, f"fault: {s['fault']}"
+        elif s["state"] == AllegroHand.UNCONFIGURED:
+            st.level, st.message = DiagnosticStatus.ERROR, f"not configured: {self._last_cfg_error or 'waiting'}"
+        elif s["command_stale"]:
+            st.level, st.message = DiagnosticStatus.WARN, f"command stale ({self.cfg.command_timeout_action})"
+        else:
+            st.level, st.message = DiagnosticStatus.OK, s["state"]
+        st.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v))) for k, v in s.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
 
 
 def main(args=None) -> int:
-    return run_node(Placeholder, args)
+    return run_node(AllegroNode, args)
 
 
 if __name__ == "__main__":

@@ -1,17 +1,88 @@
-"""reskin_node (placeholder until its issue lands): starts, spins, shuts down cleanly."""
+"""reskin_node: the ReSkin palm board over serial -> /reskin/raw (PointCloud2, tesla, deg C).
+
+All logic (framing, validation, baseline, staleness, reconnect) is in
+tactile_iht.hw.reskin_device; this file is parameters, topics and message conversion.
+A missing port is reported (log, /diagnostics) and retried with back-off; the node keeps running.
+Service ~/rezero (std_srvs/Trigger) takes a new baseline from the next baseline_samples frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
 
-from tactile_iht.rosutil import run_node
+from tactile_iht import constants as C
+from tactile_iht.hw.reskin_device import ReskinConfig, ReskinDevice, ReskinReading
+from tactile_iht.rosutil import SENSOR_QOS, declare_config, raw_cloud, run_node, stamp_from_seconds
 
 
-class Placeholder(Node):
+class ReskinNode(Node):
     def __init__(self) -> None:
         super().__init__("reskin_node")
-        self.get_logger().info("reskin_node started (placeholder)")
+        self.cfg = declare_config(self, ReskinConfig)
+        if self.cfg.num_chips > C.NUM_TAXELS:
+            raise ValueError(f"num_chips={self.cfg.num_chips}: the pad has only {C.NUM_TAXELS} taxel positions")
+        self.pub = self.create_publisher(PointCloud2, C.TOPIC_RESKIN_RAW, SENSOR_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, 10)
+        self.create_service(Trigger, "~/rezero", self._rezero)
+        self.dev = ReskinDevice(self.cfg, self._publish, log=self._log)
+        self.create_timer(self.cfg.diagnostics_period_s, self._diagnostics)
+        self.dev.start()
+        self.get_logger().info(f"reading {self.cfg.format} frames of {self.cfg.num_chips} chips from {self.cfg.port}")
+
+    def _log(self, level: str, msg: str) -> None:
+        lg = self.get_logger()
+        {"info": lg.info, "warn": lambda m: lg.warning(m, throttle_duration_sec=5.0),
+         "error": lambda m: lg.error(m, throttle_duration_sec=5.0)}[level](msg)
+
+    def _publish(self, r: ReskinReading) -> None:
+        n = self.cfg.num_chips
+        field = np.zeros((C.NUM_TAXELS, 3))
+        temp = np.zeros(C.NUM_TAXELS)
+        field[:n], temp[:n] = r.field_t, r.temperature_c
+        msg = raw_cloud(stamp_from_seconds(r.stamp), field, temp)
+        if n < C.NUM_TAXELS:   # a smaller board (5X): only its first n points
+            msg.width, msg.row_step = n, n * msg.point_step
+            msg.data = bytes(msg.data)[:n * msg.point_step]
+        self.pub.publish(msg)
+
+    def _rezero(self, request, response):
+        self.dev.rezero()
+        response.success = True
+        response.message = f"re-zeroing from the next {self.cfg.baseline_samples} valid samples"
+        return response
+
+    def _diagnostics(self) -> None:
+        s = self.dev.status()
+        st = DiagnosticStatus(name=f"{self.get_name()}: ReSkin {self.cfg.port}", hardware_id=self.cfg.port)
+        if s.config_error:
+            st.level, st.message = DiagnosticStatus.ERROR, s.config_error
+        elif not s.connected:
+            st.level, st.message = DiagnosticStatus.ERROR, f"not connected: {s.last_error}"
+        elif s.stale:
+            st.level, st.message = DiagnosticStatus.WARN, "stale: no valid frame"
+        elif not s.baseline_ready:
+            st.level, st.message = DiagnosticStatus.WARN, "taking baseline"
+        else:
+            st.level, st.message = DiagnosticStatus.OK, f"streaming at {s.rate_hz:.1f} Hz"
+        temps = s.temperature_c or [float("nan")]
+        vals = {"rate_hz": f"{s.rate_hz:.2f}", "delivered": s.delivered, "bad_frames": s.bad_frames,
+                "duplicates": s.duplicates, "garbage_bytes": s.garbage_bytes, "reconnects": s.reconnects,
+                "stale_events": s.stale_events, "last_sample_age_s": f"{s.last_sample_age_s:.3f}",
+                "stale": s.stale, "temperature_min_c": f"{min(temps):.1f}", "temperature_max_c": f"{max(temps):.1f}"}
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+
+    def close(self) -> None:
+        self.dev.stop()
 
 
 def main(args=None) -> int:
-    return run_node(Placeholder, args)
+    return run_node(ReskinNode, args)
 
 
 if __name__ == "__main__":

@@ -90,6 +90,16 @@ class AllegroConfig:
     """This many consecutive transmit failures -> fault (bus-off, ENOBUFS)."""
     spin_margin_s: float = 0.0003
     """The loop sleeps until this long before its deadline, then spins (period jitter vs CPU)."""
+    auto_configure: bool = True
+    """allegro_node: configure at start (and retry every retry_s) without a lifecycle manager."""
+    auto_activate: bool = True
+    """allegro_node: activate right after a successful configure."""
+    retry_s: float = 2.0
+    """allegro_node: seconds between configure attempts while the bus/hand is missing."""
+    diagnostics_period_s: float = 1.0
+    """allegro_node: /diagnostics period, s."""
+    gil_switch_interval_s: float = 0.0005
+    """allegro_node: Python thread switch interval, so the PD thread gets the GIL back quickly."""
 
     def __post_init__(self) -> None:
         from .can_transport import check_interface
@@ -116,7 +126,7 @@ class AllegroConfig:
         if self.command_timeout_action not in ("hold", "limp"):
             raise ValueError(f"command_timeout_action must be 'hold' or 'limp', got {self.command_timeout_action!r}")
         for name in ("hand_info_period_s", "configure_timeout_s", "command_timeout_s", "feedback_timeout_s",
-                     "max_target_rate"):
+                     "max_target_rate", "retry_s", "diagnostics_period_s", "gil_switch_interval_s"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)!r}")

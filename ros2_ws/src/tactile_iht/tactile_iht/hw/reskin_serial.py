@@ -244,14 +244,16 @@ class StreamParser:
 
 
 def detect_num_chips(data: bytes, fmt: str, limits: FrameLimits = FrameLimits(), max_chips: int = 32) -> int | None:
-    """Guess the chip count of a stream sample (>= 3 frames of it): the N whose parse yields the
-    most valid frames, or None if no N yields any. Used to name the problem when the configured
-    num_chips never produces a valid frame."""
-    best, best_count = None, 0
+    """Guess the chip count of a stream sample (>= 3 frames of it): the N whose valid frames cover
+    the most bytes (a smaller N also validates on the tail of each true frame, so counting frames
+    alone would prefer it), or None if no N parses at least 2 frames. Used to name the problem
+    when the configured num_chips never produces a valid frame."""
+    best, best_cover = None, 0
     for n in range(1, max_chips + 1):
         p = StreamParser(num_chips=n, fmt=fmt, limits=limits, max_buffer=max(8192, 2 * len(data)))
         count = len(p.feed(data))
-        if count > best_count:
-            best, best_count = n, count
-    return best if best_count >= 2 else None
+        cover = count * (frame_length(n) if fmt == "binary" else n)
+        if count >= 2 and cover > best_cover:
+            best, best_cover = n, cover
+    return best
 
