@@ -24,6 +24,7 @@ setup(
         "console_scripts": [
             "recorder_node = iht_bringup.recorder_node:main",
             "viewer_node = iht_bringup.viewer_node:main",
+            "sim_graph = iht_bringup.sim_graph:main",
         ],
     },
 )

@@ -43,7 +43,10 @@ class GraphMonitor:
     def __init__(self, name: str = "graph_monitor", keep_tactile: bool = False) -> None:
         self._own_context = not rclpy.ok()
         if self._own_context:
-            rclpy.init()
+            # No rclpy signal handlers: the supervisor's Ctrl-C must reach Python as
+            # KeyboardInterrupt so it can stop the children in order.
+            from rclpy.signals import SignalHandlerOptions
+            rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node(name)
         self.lock = threading.Lock()
         self.recv: dict[str, list[float]] = defaultdict(list)

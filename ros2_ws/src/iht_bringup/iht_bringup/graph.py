@@ -1,0 +1,102 @@
+"""The node graphs as data: which executables run, with which parameter files and overrides.
+
+One list per graph, used by the supervisor (``sim_graph``) and by the launch files, so the two
+cannot drift apart. No rclpy and no launch imports here.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+SIM_GRAPH_PARAMS = "sim_graph.yaml"          # iht_bringup/config: sim-specific overrides (use_sim_time)
+HARDWARE_GRAPH_PARAMS = "hardware_graph.yaml"
+
+
+@dataclass
+class NodeProc:
+    """One node process: ros2 run <package> <executable> with parameter files and overrides."""
+
+    name: str                                  # node name (also the key of its YAML section)
+    package: str
+    executable: str
+    params_files: list[tuple[str, str]] = field(default_factory=list)  # (package, config file name)
+    overrides: dict[str, object] = field(default_factory=dict)
+
+    def executable_path(self) -> str:
+        """lib/<pkg>/<exe> under the package prefix (what ros2 run looks up)."""
+        from ament_index_python.packages import get_package_prefix
+        return os.path.join(get_package_prefix(self.package), "lib", self.package, self.executable)
+
+    def params_paths(self) -> list[str]:
+        from ament_index_python.packages import get_package_share_directory
+        return [os.path.join(get_package_share_directory(p), "config", f) for p, f in self.params_files]
+
+    def is_installed(self) -> bool:
+        try:
+            return os.access(self.executable_path(), os.X_OK)
+        except Exception:  # noqa: BLE001 (PackageNotFoundError and friends)
+            return False
+
+    def command(self) -> list[str]:
+        """argv for a separate process, parameters as ROS arguments (files first, overrides win)."""
+        argv = [self.executable_path(), "--ros-args"]
+        for path in self.params_paths():
+            argv += ["--params-file", path]
+        for k, v in self.overrides.items():
+            argv += ["-p", f"{k}:={ros_value(v)}"]
+        return argv
+
+
+def ros_value(v: object) -> str:
+    """A Python value as a ROS command-line parameter value (YAML)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(ros_value(x) for x in v) + "]"
+    if isinstance(v, str) and v == "":
+        return "''"
+    return str(v)
+
+
+def _own(name: str, pkg: str, graph_params: str) -> list[tuple[str, str]]:
+    return [(pkg, f"{name}.yaml"), ("iht_bringup", graph_params)]
+
+
+def sim_graph(tactile_mode: str = "tactile", record: bool = False, viewer: bool = False,
+              sim: dict | None = None, policy: dict | None = None, recorder: dict | None = None,
+              viewer_params: dict | None = None, binarizer: dict | None = None) -> list[NodeProc]:
+    """The simulated graph in start order: sim_node, binarizer_node (raw mode), policy_node,
+    recorder_node and viewer_node (when asked for)."""
+    if tactile_mode not in ("tactile", "raw"):
+        raise ValueError(f"tactile_mode must be 'tactile' or 'raw', got {tactile_mode!r}")
+    procs = [NodeProc("sim_node", "sim_bridge", "sim_node", _own("sim_node", "sim_bridge", SIM_GRAPH_PARAMS),
+                      {"tactile_mode": tactile_mode, **(sim or {})})]
+    if tactile_mode == "raw":
+        procs.append(NodeProc("binarizer_node", "reskin_driver", "binarizer_node",
+                              _own("binarizer_node", "reskin_driver", SIM_GRAPH_PARAMS), dict(binarizer or {})))
+    procs.append(NodeProc("policy_node", "translation_policy", "policy_node",
+                          _own("policy_node", "translation_policy", SIM_GRAPH_PARAMS), dict(policy or {})))
+    if record:
+        procs.append(NodeProc("recorder_node", "iht_bringup", "recorder_node",
+                              _own("recorder_node", "iht_bringup", SIM_GRAPH_PARAMS), dict(recorder or {})))
+    if viewer:
+        procs.append(NodeProc("viewer_node", "iht_bringup", "viewer_node",
+                              _own("viewer_node", "iht_bringup", SIM_GRAPH_PARAMS), dict(viewer_params or {})))
+    return procs
+
+
+def hardware_graph(record: bool = False, viewer: bool = False, policy: dict | None = None,
+                   recorder: dict | None = None) -> list[NodeProc]:
+    """The robot graph: reskin_node, binarizer_node, allegro_node, policy_node (+ recorder, viewer)."""
+    procs = [NodeProc("reskin_node", "reskin_driver", "reskin_node", _own("reskin_node", "reskin_driver", HARDWARE_GRAPH_PARAMS)),
+             NodeProc("binarizer_node", "reskin_driver", "binarizer_node",
+                      _own("binarizer_node", "reskin_driver", HARDWARE_GRAPH_PARAMS)),
+             NodeProc("allegro_node", "allegro_driver", "allegro_node", _own("allegro_node", "allegro_driver", HARDWARE_GRAPH_PARAMS)),
+             NodeProc("policy_node", "translation_policy", "policy_node",
+                      _own("policy_node", "translation_policy", HARDWARE_GRAPH_PARAMS), dict(policy or {}))]
+    if record:
+        procs.append(NodeProc("recorder_node", "iht_bringup", "recorder_node",
+                              _own("recorder_node", "iht_bringup", HARDWARE_GRAPH_PARAMS), dict(recorder or {})))
+    if viewer:
+        procs.append(NodeProc("viewer_node", "iht_bringup", "viewer_node", _own("viewer_node", "iht_bringup", HARDWARE_GRAPH_PARAMS)))
+    return procs
