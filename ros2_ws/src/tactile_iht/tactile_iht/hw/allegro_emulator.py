@@ -9,7 +9,8 @@ N*m = pwm_to_torque(PWM)), so the driver's PD is the only controller. System OFF
     python -m tactile_iht.hw.allegro_emulator --interface udp_multicast --channel 239.74.163.2 \
         --port 43114 --fault stall@3:0.05 --log /tmp/emu.json
 
-Faults (``kind@t:arg``): stall (no frames at all for arg s: unplug/freeze), drop_finger (finger
+Faults (``kind@t:arg``): stall (sends nothing for arg s: frozen reporting), unplug (neither sends
+nor receives for arg s), drop_finger (finger
 int(arg) sends no positions for 1 s), error_frames (arg error frames), foreign (a second host
 sends a torque frame), overtemp (joint temperatures arg deg C from then on), status (hand-info
 status |= int(arg)), garbage (arg frames with unknown ids), no_info (stop answering hand info).
@@ -30,7 +31,7 @@ from ..sim.scene import SceneConfig, SceneIndex, build_model, reset_data
 from . import allegro_can as P
 from .can_transport import CanTransport, PythonCanTransport
 
-FAULTS = ("stall", "drop_finger", "error_frames", "foreign", "overtemp", "status", "garbage", "no_info")
+FAULTS = ("stall", "unplug", "drop_finger", "error_frames", "foreign", "overtemp", "status", "garbage", "no_info")
 
 
 class AllegroEmulator:
@@ -60,6 +61,7 @@ class AllegroEmulator:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._stall_until = 0.0
+        self._unplug_until = 0.0
         self._drop_finger: tuple[int, float] | None = None
         self._no_info = False
         self.t0 = 0.0
@@ -94,6 +96,8 @@ class AllegroEmulator:
         self.events.append((now, f"fault:{kind}", arg))
         if kind == "stall":
             self._stall_until = now + arg
+        elif kind == "unplug":
+            self._stall_until = self._unplug_until = now + arg
         elif kind == "drop_finger":
             self._drop_finger = (int(arg), now + 1.0)
         elif kind == "error_frames":
@@ -142,7 +146,7 @@ class AllegroEmulator:
                 continue
             fr = rx.frame
             msg, dev = P.split_id(fr.can_id)
-            if dev != self.dev or time.monotonic() < self._stall_until:
+            if dev != self.dev or time.monotonic() < self._unplug_until:
                 continue
             now = time.monotonic()
             if fr.rtr:

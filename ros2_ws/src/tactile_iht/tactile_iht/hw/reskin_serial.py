@@ -112,7 +112,8 @@ def decode_binary(frame: bytes, num_chips: int, limits: FrameLimits = FrameLimit
         raise FrameError(f"binary frame is {len(frame)} bytes, expected {n} for num_chips={num_chips}")
     if frame[-2:] != CRLF:
         raise FrameError("binary frame does not end in CRLF")
-    txyz = np.frombuffer(frame, dtype="<f4", count=4 * num_chips).astype(np.float64).reshape(num_chips, 4)
+    with np.errstate(invalid="ignore", over="ignore"):     # garbage windows may hold NaN/Inf bit patterns
+        txyz = np.frombuffer(frame, dtype="<f4", count=4 * num_chips).astype(np.float64).reshape(num_chips, 4)
     field_ut, temp = txyz[:, 1:4], txyz[:, 0]
     validate(field_ut, temp, limits)
     return Sample(field_t=field_ut * UT_TO_T, temperature_c=temp.copy())
