@@ -32,13 +32,16 @@ TOPICS = {
     C.TOPIC_POLICY_EXTRINSICS: (JointState, SENSOR_QOS),
     C.TOPIC_CLOCK: (Clock, DEFAULT_QOS),
     C.TOPIC_DIAGNOSTICS: (DiagnosticArray, DEFAULT_QOS),
+    "/sim/reskin/model_tactile": (PointCloud2, SENSOR_QOS),   # sim_node raw mode: the model's signs
 }
+SIGN_TOPICS = (C.TOPIC_RESKIN_TACTILE, "/sim/reskin/model_tactile")
 
 
 class GraphMonitor:
     """Start with :meth:`start`, read the arrays any time, :meth:`stop` at the end.
 
-    keep_tactile: also store every /reskin/tactile sign array (n, 16, 3) with its stamp."""
+    keep_tactile: also store every sign array (/reskin/tactile, /sim/reskin/model_tactile) and raw
+    field (/reskin/raw, bx by bz) as (stamp, (16, 3))."""
 
     def __init__(self, name: str = "graph_monitor", keep_tactile: bool = False) -> None:
         self._own_context = not rclpy.ok()
@@ -52,7 +55,7 @@ class GraphMonitor:
         self.recv: dict[str, list[float]] = defaultdict(list)
         self.stamps: dict[str, list[float]] = defaultdict(list)
         self.poses: list[tuple[float, float, float, float]] = []  # (stamp, x, y, z)
-        self.tactile: list[tuple[float, np.ndarray]] = []
+        self.tactile: dict[str, list[tuple[float, np.ndarray]]] = defaultdict(list)  # topic -> (stamp, (16, 3))
         self.cmds: list[tuple[float, np.ndarray]] = []            # (stamp, positions in message order)
         self.diagnostics: dict[str, dict[str, str]] = {}
         self.keep_tactile = keep_tactile
@@ -86,8 +89,10 @@ class GraphMonitor:
                 self.poses.append((t, p.x, p.y, p.z))
             elif topic == C.TOPIC_JOINT_CMD:
                 self.cmds.append((t, np.asarray(msg.position)))
-            elif topic == C.TOPIC_RESKIN_TACTILE and self.keep_tactile:
-                self.tactile.append((t, cloud_fields(msg, ("sx", "sy", "sz"))))
+            elif topic in SIGN_TOPICS and self.keep_tactile:
+                self.tactile[topic].append((t, cloud_fields(msg, ("sx", "sy", "sz"))))
+            elif topic == C.TOPIC_RESKIN_RAW and self.keep_tactile:
+                self.tactile[topic].append((t, cloud_fields(msg, ("bx", "by", "bz"))))
 
     def start(self) -> "GraphMonitor":
         self._running = True

@@ -13,3 +13,4 @@ sim_node:
     friction: 1.0
     real_time_factor: 1.0       # 0 = as fast as possible
     start_paused_s: 0.0
+    publish_model_signs: true   # raw mode: skin-model signs on /sim/reskin/model_tactile

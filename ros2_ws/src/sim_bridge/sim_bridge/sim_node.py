@@ -30,6 +30,10 @@ from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrde
 from tactile_iht.sim.world import World, WorldConfig
 from tactile_iht.transforms import wxyz_to_xyzw
 
+# Raw mode only: the skin model's clean thresholded signs for the same samples (same stamps), so
+# the binarizer's output on /reskin/tactile can be compared with what the model says.
+TOPIC_MODEL_SIGNS = "/sim/reskin/model_tactile"
+
 
 @dataclass
 class SimNodeConfig(WorldConfig):
@@ -39,6 +43,8 @@ class SimNodeConfig(WorldConfig):
     """Sim seconds per wall second; 0 = as fast as possible (consumers follow /clock)."""
     start_paused_s: float = 0.0
     """Wall seconds to hold time at 0 after start-up (lets subscribers connect before t advances)."""
+    publish_model_signs: bool = True
+    """Raw mode: also publish the skin model's clean signs on /sim/reskin/model_tactile (for comparison)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -62,6 +68,8 @@ class SimNode(Node):
         raw = self.cfg.tactile_mode == "raw"
         self.pub_js = self.create_publisher(JointState, C.TOPIC_JOINT_STATES, SENSOR_QOS)
         self.pub_tac = self.create_publisher(PointCloud2, C.TOPIC_RESKIN_RAW if raw else C.TOPIC_RESKIN_TACTILE, SENSOR_QOS)
+        self.pub_model = (self.create_publisher(PointCloud2, TOPIC_MODEL_SIGNS, SENSOR_QOS)
+                          if raw and self.cfg.publish_model_signs else None)
         self.pub_pose = self.create_publisher(PoseStamped, C.TOPIC_OBJECT_POSE, SENSOR_QOS)
         self.pub_clock = self.create_publisher(Clock, C.TOPIC_CLOCK, DEFAULT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
@@ -119,6 +127,8 @@ class SimNode(Node):
             s = tick.tactile
             msg = raw_cloud(stamp, s.field, s.temperature) if s.field is not None else tactile_cloud(stamp, s.signs)
             self.pub_tac.publish(msg)
+            if self.pub_model is not None:
+                self.pub_model.publish(tactile_cloud(stamp, s.clean_signs))
             self._counts["tactile"] += 1
         if tick.pose is not None:
             p = PoseStamped()
