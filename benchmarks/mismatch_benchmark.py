@@ -1,0 +1,156 @@
+"""Benchmark of the mismatch tool on generated "real" recordings with concealed effects.
+
+python benchmarks/mismatch_benchmark.py [--quick] [--budget-s 1150] [--out DIR]
+
+Each case: a training excitation recording and a held-out task-like recording (different command
+seed) from tactile_iht.mismatch.synthetic; labels are written to a separate folder the analysis
+never reads; the tool sees only the recordings (npz, same arrays as a bag read). Prints a
+Markdown table: top-1 accuracy, false positives on clean data, parameter error, held-out residual
+reduction, out-of-library abstention, runtime per 60 s of recording.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+import numpy as np
+
+from tactile_iht.mismatch.analyze import analyze
+from tactile_iht.mismatch.recording import Recording
+from tactile_iht.mismatch.synthetic import FLEX, generate, write_labels
+from tactile_iht.sim.scene import SceneConfig
+
+FREE_SINGLE = {
+    "coulomb": [{"Fc": 0.01}, {"Fc": 0.03}, {"Fc": 0.06}],
+    "viscous": [{"b": 0.01}, {"b": 0.03}, {"b": 0.08}],
+    "torque_scale": [{"s": 0.85}, {"s": 0.7}, {"s": 1.3}],
+    "backlash": [{"beta": 0.01}, {"beta": 0.02}, {"beta": 0.04}],
+    "tilt": [{"ax": 0.1, "ay": 0.0}, {"ax": 0.2, "ay": 0.0}, {"ax": 0.35, "ay": 0.1}],
+}
+PAIRS = [{"coulomb": {"Fc": 0.03}, "tilt": {"ax": 0.2, "ay": 0.0}},
+         {"viscous": {"b": 0.03}, "torque_scale": {"s": 0.7}}]
+OOL = [{"joint_stiffness": {"k": 0.05}}, {"cogging": {"a": 0.02, "n": 24}}]
+CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.3}}, {"saturation": {"L": 3e-5}},
+                  {"contact_friction": {"mu": 0.3}}]
+CONTACT_LIBRARY = ["actuation_delay", "sensor_delay", "tilt", "object_mass", "com_offset", "contact_friction",
+                   "taxel_crosstalk", "sensor_hysteresis", "drift", "saturation"]
+
+
+def estimate(a, name: str, truth: dict) -> tuple[float, float] | None:
+    """(estimate, truth) of the effect's main parameter."""
+    e, s = a.state.engine, a.state.sensor
+    f = FLEX
+    table = {"coulomb": (np.mean(e.coulomb[f]), truth.get("Fc")), "viscous": (np.mean(e.viscous[f]), truth.get("b")),
+             "torque_scale": (np.mean(e.torque_scale[f]), truth.get("s")),
+             "backlash": (np.mean(s.backlash[f]), truth.get("beta")),
+             "tilt": (float(np.linalg.norm(e.tilt)), float(np.hypot(truth.get("ax", 0), truth.get("ay", 0)))),
+             "actuation_delay": (e.act_delay, truth.get("d")), "sensor_delay": (s.sensor_delay, truth.get("d")),
+             "taxel_crosstalk": (s.crosstalk, truth.get("c")),
+             "saturation": (1 / s.inv_saturation if s.inv_saturation > 0 else np.inf, truth.get("L")),
+             "contact_friction": (e.pad_friction or 1.0, truth.get("mu"))}
+    if name not in table or table[name][1] is None:
+        return None
+    return float(table[name][0]), float(table[name][1])
+
+
+def cases(quick: bool):
+    out = []
+    mags = (1,) if quick else (0, 1, 2)
+    for name, ps in FREE_SINGLE.items():
+        for m in mags:
+            out.append(("single", "free", {name: ps[m]}, 100 + 10 * m + len(out)))
+    for k in range(1 if quick else 4):
+        out.append(("clean", "free", {}, 300 + k))
+    if not quick:
+        out += [("pair", "free", p, 400 + i) for i, p in enumerate(PAIRS)]
+    out += [("ool", "free", p, 500 + i) for i, p in enumerate(OOL[: 1 if quick else 2])]
+    out += [("single", "contact", p, 600 + i) for i, p in enumerate(CONTACT_SINGLE[: 1 if quick else 4])]
+    if not quick:
+        out.append(("clean", "contact", {}, 700))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--budget-s", type=float, default=1150.0)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    root = Path(args.out or tempfile.mkdtemp(prefix="mismatch_bench_"))
+    (root / "recordings").mkdir(parents=True, exist_ok=True)
+    (root / "labels").mkdir(exist_ok=True)
+    rows, t_start = [], time.time()
+    for kind, scen, eff, seed in cases(args.quick):
+        if time.time() - t_start > args.budget_s:
+            rows.append({"kind": kind, "scenario": scen, "truth": list(eff), "skipped": True})
+            continue
+        dur, hdur = (15.0, 8.0) if scen == "free" else (10.0, 6.0)
+        tr, lab = generate(scen, eff, seed, dur, "excite", name=f"c{seed}_train")
+        ho, _ = generate(scen, eff, seed + 5000, hdur, "task", name=f"c{seed}_held")
+        write_labels(root / "labels" / f"c{seed}.json", lab)       # the tool never reads this folder
+        p1 = tr.save(root / "recordings" / f"c{seed}_train.npz")
+        p2 = ho.save(root / "recordings" / f"c{seed}_held.npz")
+        tr, ho = Recording.load(p1), Recording.load(p2)
+        cfg = SceneConfig(object=tr.meta["object"])
+        only = CONTACT_LIBRARY if scen == "contact" else None
+        t0 = time.time()
+        a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=only)
+        rt = time.time() - t0
+        acc = [e["effect"] for x in a.accepted for e in x["effects"]]
+        top1 = acc[0] if acc else None
+        truth = list(eff)
+        b, f = a.residual["before"]["held"], a.residual["after"]["held"]
+        red = {g: 1 - (f[g] ** 2 - 1) / (b[g] ** 2 - 1) if b[g] ** 2 > 1.5 else None for g in b}
+        raw_red = 1 - np.sqrt(sum(f[g] ** 2 for g in f) / sum(b[g] ** 2 for g in b))
+        row = {"kind": kind, "scenario": scen, "truth": truth, "params": eff, "top1": top1, "accepted": acc,
+               "verdict": a.verdict, "runtime_s": rt, "rec_s": tr.duration + ho.duration,
+               "held_excess_reduction": red, "held_rms_reduction": float(raw_red)}
+        if kind == "single" and top1 == truth[0]:
+            est = estimate(a, top1, eff[top1])
+            if est:
+                row["param_est"], row["param_true"] = est
+                row["param_err"] = abs(est[0] - est[1]) / abs(est[1])
+        rows.append(row)
+        print(f"{kind:6s} {scen:7s} {','.join(truth) or 'clean':28s} -> {a.verdict:16s} {','.join(acc) or '-':30s} "
+              f"err {row.get('param_err', float('nan')):.2f} red {raw_red:.2f} ({rt:.0f} s)", flush=True)
+    (root / "results.json").write_text(json.dumps(rows, indent=1, default=float))
+    done = [r for r in rows if not r.get("skipped")]
+    singles = [r for r in done if r["kind"] == "single"]
+    clean = [r for r in done if r["kind"] == "clean"]
+    pairs = [r for r in done if r["kind"] == "pair"]
+    ool = [r for r in done if r["kind"] == "ool"]
+    top1 = np.mean([r["top1"] == r["truth"][0] for r in singles]) if singles else np.nan
+    fp = np.mean([bool(r["accepted"]) for r in clean]) if clean else np.nan
+    errs = [r["param_err"] for r in singles if "param_err" in r]
+    reds = [r["held_rms_reduction"] for r in singles + pairs]
+    pair_rec = np.mean([len(set(r["accepted"]) & set(r["truth"])) / len(r["truth"]) for r in pairs]) if pairs else np.nan
+    pair_prec = np.mean([len(set(r["accepted"]) & set(r["truth"])) / max(len(r["accepted"]), 1) for r in pairs]) if pairs else np.nan
+    abst = np.mean([r["verdict"] == "unexplained" or not r["accepted"] and r["verdict"] != "nothing_missing" for r in ool]) if ool else np.nan
+    ool_named = np.mean([bool(r["accepted"]) for r in ool]) if ool else np.nan
+    rt = [r["runtime_s"] / r["rec_s"] * 60 for r in done]
+    print("\n| metric | measured | target |\n|---|---|---|")
+    print(f"| single-effect top-1 accuracy ({len(singles)} cases) | {100 * top1:.0f} % | >= 90 % |")
+    print(f"| false positives on clean ({len(clean)} cases) | {100 * fp:.0f} % | <= 5 % |")
+    print(f"| median parameter error (top-1 correct, {len(errs)}) | {100 * np.median(errs) if errs else float('nan'):.0f} % (max {100 * max(errs) if errs else float('nan'):.0f} %) | <= 20 % |")
+    print(f"| median held-out RMS residual reduction (singles + pairs) | {100 * np.median(reds) if reds else float('nan'):.0f} % | >= 50 % |")
+    print(f"| pairs: recall / precision ({len(pairs)}) | {100 * pair_rec:.0f} % / {100 * pair_prec:.0f} % | |")
+    print(f"| out-of-library: verdict 'unexplained' ({len(ool)}) | {100 * abst:.0f} % (an effect named in {100 * ool_named:.0f} %) | abstain |")
+    print(f"| runtime per 60 s of recording (median, max) | {np.median(rt):.0f} s, {max(rt):.0f} s | <= 60 s |")
+    print(f"| cases skipped (budget) | {len(rows) - len(done)} | |")
+    print("\n| case | truth | verdict | accepted | param est / true | held-out RMS red. | s |\n|---|---|---|---|---|---|---|")
+    for r in done:
+        pe = f"{r['param_est']:.4g} / {r['param_true']:.4g}" if "param_est" in r else ""
+        print(f"| {r['kind']} {r['scenario']} | {','.join(r['truth']) or 'clean'} {r.get('params', '')} | {r['verdict']} | "
+              f"{','.join(r['accepted']) or '-'} | {pe} | {100 * r['held_rms_reduction']:.0f} % | {r['runtime_s']:.0f} |")
+    print(f"\nresults: {root / 'results.json'}; total {time.time() - t_start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,247 @@
+"""The mismatch analysis: replay, locate, name (greedy selection over the library with held-out,
+BIC and interval gates, confusable pairs fitted jointly), and what stays unexplained."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import constants as C
+from ..sim.scene import SceneConfig
+from .fit import FitResult, Problem, fit
+from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds
+from .model import Channel, State
+from .recording import Recording, excitation_report, validate
+from .replay import Replayer
+from .signatures import ljung_box_p, psd_peak, reversal_ratio
+
+DBIC_MAX = -10.0      # accept only if Delta BIC (n_eff-corrected) is below this
+HELD_GAIN_MIN = 0.05  # and the held-out residual energy falls by at least 5 %
+Z95 = 1.96
+UNEXPLAINED_RATIO = 1.5  # normalised residual RMS (1 = noise floor) above which a group is "not explained"
+
+
+@dataclass
+class Analysis:
+    accepted: list[dict] = field(default_factory=list)
+    candidates: list[dict] = field(default_factory=list)
+    verdict: str = "nothing_missing"
+    unexplained: list[dict] = field(default_factory=list)
+    unidentifiable: dict = field(default_factory=dict)
+    locate: dict = field(default_factory=dict)
+    residual: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    state: State = field(default_factory=State)
+    runtime_s: float = 0.0
+    problem: Problem | None = None
+
+
+def _ci_excludes_null(e: Effect, th, se) -> list[int]:
+    null = bounds(e)[3]
+    idx = [0] if e.name == "internal_mass" else range(e.k)
+    return [i for i in idx if np.isfinite(se[i]) and abs(th[i] - null[i]) > Z95 * se[i]]
+
+
+def _summary(f: FitResult, effects: list[Effect]) -> dict:
+    out, a = [], 0
+    for e in effects:
+        th, se = f.theta[a:a + e.k], f.se[a:a + e.k]
+        a += e.k
+        sig = _ci_excludes_null(e, th, se)
+        params = {p: {"value": float(v), "ci95": [float(v - Z95 * s), float(v + Z95 * s)] if np.isfinite(s) else None}
+                  for p, v, s in zip(e.params, th, se) if not e.per_joint or e.params.index(p) in sig}
+        out.append({"effect": e.name, "meaning": e.meaning, "unit": e.unit, "params": params,
+                    "significant": [e.params[i] for i in sig], "ci_excludes_null": bool(sig)})
+    return {"effects": out, "dbic": f.dbic, "n": f.n, "n_eff": f.n_eff, "train_rss_before": f.rss0,
+            "train_rss_after": f.rss, "held_rss_before": f.held_rss0, "held_rss_after": f.held_rss,
+            "held_gain": f.held_gain}
+
+
+def _passes(s: dict) -> bool:
+    return s["dbic"] < DBIC_MAX and s["held_gain"] >= HELD_GAIN_MIN and all(e["ci_excludes_null"] for e in s["effects"])
+
+
+def _x0(prob: Problem, e: Effect) -> np.ndarray | None:
+    """Starting points where the no-effect value has no gradient."""
+    if e.name == "saturation":
+        top = max(float(np.abs(c.rec.field).max()) for c in prob.train if c.rec.has_tactile)
+        return np.array([1.0 / top])
+    if e.name == "internal_mass":
+        c = prob.train[0]
+        base = State()
+        r = c.residual(c.predict(c.rep.run([base.engine])[0], base))["obj"]
+        f, _ = psd_peak(np.linalg.norm(r[:, :3], axis=1), C.MOCAP_HZ, fmin=1.0)
+        return np.array([0.02, float(np.clip(f, 1.0, 15.0))])
+    return None
+
+
+def locate(prob: Problem, st: State, label: str) -> dict:
+    """Per-channel normalised residual RMS, ranked; the worst 1 s windows; regimes."""
+    chans, out = prob.train + prob.held, {"channels": [], "windows": [], "regimes": {}}
+    sims = prob.simulate(chans, [st])
+    per = {}
+    reg = {"moving_pos": [], "moving_neg": [], "still": [], "after_reversal": [], "contact": [], "no_contact": []}
+    for c, s in zip(chans, sims):
+        b = prob.blocks(c, s[0], st, {})
+        names = {"q": list(C.JOINT_NAMES), "obj": ["obj_x", "obj_y", "obj_z", "obj_rx", "obj_ry", "obj_rz"],
+                 "tac": [f"taxel_{k}.{a}" for k in range(16) for a in ("bx", "by", "bz")]}
+        for g, blk in b.items():
+            for j, nm in enumerate(names[g]):
+                per.setdefault(nm, []).append(blk[:, j])
+        q = b["q"]
+        t = c.rec.t_js - c.rec.t_js[0]
+        e = np.sqrt(np.mean(q ** 2, axis=1))
+        for w0 in np.arange(0, t[-1] - 1.0, 1.0):
+            m = (t >= w0) & (t < w0 + 1.0)
+            jw = int(np.argmax(np.mean(q[m] ** 2, axis=0)))
+            out["windows"].append({"recording": c.rec.name, "t0": float(w0), "t1": float(w0 + 1),
+                                   "rms": float(np.sqrt(np.mean(e[m] ** 2))), "worst_joint": C.JOINT_NAMES[jw]})
+        qd = np.gradient(c.rec.q, c.rec.t_js, axis=0)
+        for j in range(16):
+            v = qd[:, j]
+            reg["moving_pos"].append(q[v > 0.05, j]); reg["moving_neg"].append(q[v < -0.05, j])
+            reg["still"].append(q[np.abs(v) <= 0.05, j])
+            rr = reversal_ratio(q[:, j], v, C.PD_HZ)
+            reg["after_reversal"].append(np.array([rr]))
+        if c.rec.has_tactile and "tac" in b:
+            act = np.abs(c.rec.field).reshape(len(c.rec.field), -1).max(1) > 2e-6
+            reg["contact"].append(b["tac"][act].ravel()); reg["no_contact"].append(b["tac"][~act].ravel())
+    rms = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in per.items()}
+    out["channels"] = sorted(({"channel": k, "rms": v} for k, v in rms.items()), key=lambda d: -d["rms"])
+    out["windows"] = sorted(out["windows"], key=lambda d: -d["rms"])[:8]
+    for k, v in reg.items():
+        v = [x for x in v if x.size]
+        if v:
+            x = np.concatenate(v)
+            out["regimes"][k] = float(np.mean(x)) if k == "after_reversal" else float(np.sqrt(np.mean(x ** 2)))
+    out["label"] = label
+    return out
+
+
+def group_rms(prob: Problem, st: State, chans) -> dict[str, float]:
+    sims = prob.simulate(chans, [st])
+    acc: dict[str, list] = {}
+    for c, s in zip(chans, sims):
+        for g, blk in prob.blocks(c, s[0], st, {}).items():
+            acc.setdefault(g, []).append(blk.ravel())
+    return {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
+
+
+def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], progress=print,
+            only: list[str] | None = None) -> Analysis:
+    t_start = time.time()
+    res = Analysis()
+    for r in train + held:
+        res.warnings += validate(r)
+    if not held:
+        res.warnings.append("no held-out recording given: the held-out gate uses the last 30 % of each recording")
+        raise ValueError("need at least one held-out recording (different commands) besides the training ones; "
+                         "pass --held-out REC (or several recordings: the last is held out)")
+    rep = excitation_report(train[0])
+    for r in train[1:]:
+        rep = {k: v for k, v in rep.items() if k in excitation_report(r)}
+    res.unidentifiable = rep
+    progress(f"[mismatch] replaying {len(train)} training + {len(held)} held-out recordings")
+    prob = Problem([Channel(Replayer(cfg, r)) for r in train], [Channel(Replayer(cfg, r)) for r in held])
+    res.problem = prob
+    has_obj = all(c.rec.has_object for c in prob.train)
+    has_tac = all(c.rec.has_tactile for c in prob.train)
+    base = State()
+    res.residual["before"] = {"train": group_rms(prob, base, prob.train), "held": group_rms(prob, base, prob.held)}
+    res.locate["before"] = locate(prob, base, "before")
+    cands = [e for e in LIBRARY if available(e, has_obj, has_tac) and (only is None or e.name in only)]
+    skip = [e.name for e in cands if e.name in rep and "no " in rep[e.name]]
+    cands = [e for e in cands if e.name not in skip]
+    state, accepted_names = base, []
+    summaries: dict[str, dict] = {}
+    for rnd in range(3):
+        pool = [e for e in cands if e.name not in accepted_names]
+        if rnd > 0:  # later rounds refit only the promising ones
+            pool = [e for e in pool if e.name in summaries and summaries[e.name]["dbic"] < DBIC_MAX][:3]
+        if not pool:
+            break
+        round_s = {}
+        for e in pool:
+            t0 = time.time()
+            f = fit(prob, [e], state, _x0(prob, e))
+            s = _summary(f, [e])
+            s["round"], s["runtime_s"] = rnd + 1, time.time() - t0
+            s["state"] = f.state
+            round_s[e.name] = s
+            progress(f"[mismatch] round {rnd + 1}: {e.name:18s} dBIC {s['dbic']:12.1f}  held-out gain "
+                     f"{100 * s['held_gain']:6.1f} %  CI excl. null {s['effects'][0]['ci_excludes_null']}  ({s['runtime_s']:.1f} s)")
+        summaries.update(round_s)
+        if rnd == 0:
+            res.candidates = [{k: v for k, v in s.items() if k != "state"} for s in round_s.values()]
+        ok = sorted((s for s in round_s.values() if _passes(s)), key=lambda s: s["dbic"])
+        if not ok:
+            break
+        win = ok[0]
+        name = win["effects"][0]["effect"]
+        # confusable partner that also passed: fit both jointly from their single estimates
+        for a, b in CONFUSABLE:
+            if name in (a, b):
+                other = b if name == a else a
+                if other in round_s and _passes(round_s[other]) and other not in accepted_names:
+                    ea, eb = BY_NAME[name], BY_NAME[other]
+                    x0 = np.concatenate([_vals(win, ea), _vals(round_s[other], eb)])
+                    fj = fit(prob, [ea, eb], state, x0)
+                    sj = _summary(fj, [ea, eb])
+                    gain_vs_single = 1 - fj.held_rss / max(win["held_rss_after"], 1e-300)
+                    d_vs_single = fj.n_eff * np.log(fj.rss / max(win["train_rss_after"], 1e-300)) + eb.k * np.log(fj.n_eff)
+                    both = sj["effects"][1]["ci_excludes_null"] and d_vs_single < DBIC_MAX and gain_vs_single >= HELD_GAIN_MIN
+                    progress(f"[mismatch] joint test {name} + {other}: dBIC vs {name} alone {d_vs_single:.1f}, "
+                             f"held-out gain {100 * gain_vs_single:.1f} % -> {'both' if both else name + ' only'}")
+                    win.setdefault("joint_tests", []).append({"with": other, "dbic_vs_single": float(d_vs_single),
+                                                              "held_gain_vs_single": float(gain_vs_single), "both": bool(both)})
+                    if both:
+                        sj["round"] = win["round"]
+                        sj["state"] = fj.state
+                        win = sj
+                        break
+        state = win["state"]
+        for e in win["effects"]:
+            accepted_names.append(e["effect"])
+        res.accepted.append({k: v for k, v in win.items() if k != "state"})
+    res.state = state
+    res.residual["after"] = {"train": group_rms(prob, state, prob.train), "held": group_rms(prob, state, prob.held)}
+    res.locate["after"] = locate(prob, state, "after")
+    # unexplained: groups still well above the noise floor on held-out data
+    for g, v in res.residual["after"]["held"].items():
+        b = res.residual["before"]["held"][g]
+        if v > UNEXPLAINED_RATIO and (b ** 2 - 1) > 0 and (v ** 2 - 1) / (b ** 2 - 1) > 0.2:
+            where = [c for c in res.locate["after"]["channels"] if c["channel"].startswith(
+                {"q": "joint", "obj": "obj", "tac": "taxel"}[g])][:4]
+            res.unexplained.append({"group": g, "held_rms_norm": v, "before": b,
+                                    "excess_left": float((v ** 2 - 1) / (b ** 2 - 1)), "top_channels": where,
+                                    "windows": res.locate["after"]["windows"][:3]})
+    if res.unexplained:
+        res.verdict = "unexplained" if not res.accepted else "partly_explained"
+    elif res.accepted:
+        res.verdict = "explained"
+    amb = {"actuation_delay", "sensor_delay"}
+    if res.accepted and res.accepted[0]["effects"][0]["effect"] in amb and not (has_obj or has_tac):
+        res.warnings.append("delay found from joint streams alone: actuation vs joint-sensor delay are not separable "
+                            "without an independent stream (object pose or tactile); the value is reliable, the name is not")
+    res.runtime_s = time.time() - t_start
+    return res
+
+
+def _vals(s: dict, e: Effect) -> np.ndarray:
+    th = s["state"]
+    st = State()
+    # read back the fitted parameters from the candidate's state
+    lo, hi, step, null = bounds(e)
+    x = null.copy()
+    src = {"actuation_delay": lambda: [th.engine.act_delay], "sensor_delay": lambda: [th.sensor.sensor_delay],
+           "torque_scale": lambda: th.engine.torque_scale, "coulomb": lambda: th.engine.coulomb,
+           "viscous": lambda: th.engine.viscous, "backlash": lambda: th.sensor.backlash, "tilt": lambda: th.engine.tilt,
+           "object_mass": lambda: [th.engine.mass_scale], "com_offset": lambda: th.engine.com_offset,
+           "internal_mass": lambda: [th.engine.internal_mass, th.engine.internal_freq],
+           "contact_friction": lambda: [th.engine.pad_friction if th.engine.pad_friction is not None else 1.0],
+           "taxel_crosstalk": lambda: [th.sensor.crosstalk], "sensor_hysteresis": lambda: [th.sensor.hysteresis],
+           "drift": lambda: [th.sensor.drift], "saturation": lambda: [th.sensor.inv_saturation]}
+    x[:] = np.asarray(src[e.name](), float)
+    del st
+    return x

@@ -1,0 +1,204 @@
+"""Fitting named effects to recordings: batched finite-difference Levenberg-Marquardt on the
+noise-normalised residual of every training recording, with covariance-based intervals, an
+autocorrelation-corrected BIC, and the held-out residual."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .library import Effect, bounds
+from .model import FLOORS, Channel, State, noise_floor
+from .signatures import n_eff
+
+GROUPS = ("q", "obj", "tac")
+
+
+class Problem:
+    """Training and held-out recordings of one scene, with per-channel noise scales from the
+    baseline replay (the tool's estimate, never the generator's)."""
+
+    def __init__(self, train: list[Channel], held: list[Channel]):
+        self.train, self.held = train, held
+        self.evals = 0
+        self._held_cache: dict[str, float] = {}
+        base = State()
+        res = [c.residual(c.predict(s[0], base)) for c, s in zip(train, self.simulate(train, [base]))]
+        self.sigma = {g: noise_floor(np.concatenate([r[g] for r in res]), FLOORS[g]) for g in res[0]}
+
+    def simulate(self, chans: list[Channel], states: list[State]):
+        """Per channel: list of SimOut (states sharing engine params are rolled out once)."""
+        out = []
+        for c in chans:
+            keys, uniq = [], []
+            for st in states:
+                k = repr(st.engine.__dict__)
+                if k not in keys:
+                    keys.append(k)
+                    uniq.append(st.engine)
+            sims = c.rep.run(uniq)
+            self.evals += len(uniq)
+            out.append([sims[keys.index(repr(st.engine.__dict__))] for st in states])
+        return out
+
+    def blocks(self, c: Channel, sim, st: State, cache=None) -> dict[str, np.ndarray]:
+        r = c.residual(c.predict(sim, st, cache))
+        return {g: r[g] / self.sigma[g] for g in GROUPS if g in r}
+
+    def vector(self, chans, sims, st: State, cache=None) -> tuple[np.ndarray, list]:
+        parts, layout, off = [], [], 0
+        for c, s in zip(chans, sims):
+            b = self.blocks(c, s, st, cache)
+            for g in GROUPS:
+                if g in b:
+                    layout.append((g, off, b[g].shape))
+                    parts.append(b[g].ravel())
+                    off += b[g].size
+        return np.concatenate(parts), layout
+
+
+def _mask(layout, cols: list[int]) -> np.ndarray:
+    n = layout[-1][1] + int(np.prod(layout[-1][2]))
+    m = np.zeros(n, bool)
+    for g, off, shape in layout:
+        if g == "q":
+            blk = np.zeros(shape, bool)
+            blk[:, cols] = True
+            m[off:off + blk.size] = blk.ravel()
+    return m
+
+
+@dataclass
+class FitResult:
+    effects: tuple[str, ...]
+    theta: np.ndarray
+    se: np.ndarray
+    rss0: float
+    rss: float
+    n: int
+    n_eff: float
+    dbic: float
+    held_rss0: float
+    held_rss: float
+    state: State
+    blocks: dict = field(default_factory=dict)
+
+    @property
+    def held_gain(self) -> float:
+        return 1.0 - self.held_rss / self.held_rss0 if self.held_rss0 > 0 else 0.0
+
+
+def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None = None,
+        max_iter: int = 5) -> FitResult:
+    lo, hi, step, null = (np.concatenate(a) for a in zip(*[bounds(e) for e in effects]))
+    k = len(lo)
+    theta = np.clip(np.concatenate([bounds(e)[3] for e in effects]) if x0 is None else np.asarray(x0, float), lo, hi)
+    engine = any(e.kind == "engine" for e in effects)
+    offs = np.cumsum([0] + [e.k for e in effects])
+
+    def state_of(th):
+        st = base.copy()
+        for e, a, b in zip(effects, offs[:-1], offs[1:]):
+            e.set(st, th[a:b])
+        return st
+
+    # perturbation plan: per-joint effects perturb joints {g, g+4, g+8, g+12} together (fingers are
+    # separate chains), each column masked to its finger's (engine) or its own (sensor) q channel.
+    plan = []
+    for e, a in zip(effects, offs[:-1]):
+        if e.per_joint:
+            for g in range(4):
+                cols = [g + 4 * f for f in range(4)]
+                plan.append(([a + c for c in cols], [(a + c, list(range(4 * (c // 4), 4 * (c // 4) + 4))
+                             if e.kind == "engine" else [c]) for c in cols]))
+        else:
+            for i in range(e.k):
+                plan.append(([a + i], [(a + i, None)]))
+
+    def evaluate(th, with_jac):
+        h = np.where(th + step <= hi, step, -step)
+        states = [state_of(th)]
+        if with_jac:
+            for idx, _ in plan:
+                t2 = th.copy()
+                t2[idx] += h[idx]
+                states.append(state_of(t2))
+        if engine:
+            sims = prob.simulate(prob.train, states)
+        else:
+            sims = getattr(prob, "_base_sims", None)
+            if sims is None or prob._base_key != repr(base.engine.__dict__):
+                sims0 = prob.simulate(prob.train, [base])
+                prob._base_sims, prob._base_key = sims0, repr(base.engine.__dict__)
+                prob._cache = {}
+            sims = [[s[0]] * len(states) for s in prob._base_sims]
+        cache = getattr(prob, "_cache", {}) if not engine else {}
+        r, layout = prob.vector(prob.train, [s[0] for s in sims], states[0], cache)
+        J = None
+        if with_jac:
+            J = np.zeros((len(r), k))
+            for p, (idx, cols) in enumerate(plan):
+                r2, _ = prob.vector(prob.train, [s[p + 1] for s in sims], states[p + 1], cache)
+                d = r2 - r
+                for j, c in cols:
+                    J[:, j] = (d if c is None else d * _mask(layout, c)) / h[j]
+        return r, J, layout
+
+    r0, _, layout = evaluate(np.concatenate([bounds(e)[3] for e in effects]), False) if x0 is not None else (None, None, None)
+    r, J, layout = evaluate(theta, True)
+    if r0 is None:
+        r0 = r
+    rss0 = float(r0 @ r0)
+    lam = 1e-3
+    cur = float(r @ r)
+    for _ in range(max_iter):
+        A = J.T @ J
+        gvec = J.T @ r
+        D = np.diag(np.maximum(np.diag(A), 1e-12))
+        improved = False
+        for _ in range(3):
+            try:
+                delta = -np.linalg.solve(A + lam * D, gvec)
+            except np.linalg.LinAlgError:
+                delta = -np.linalg.lstsq(A + lam * D, gvec, rcond=None)[0]
+            t_new = np.clip(theta + delta, lo, hi)
+            r_new, J_new, _ = evaluate(t_new, True)
+            new = float(r_new @ r_new)
+            if new < cur:
+                rel = (cur - new) / max(cur, 1e-300)
+                theta, r, J, cur = t_new, r_new, J_new, new
+                lam = max(lam / 3, 1e-7)
+                improved = True
+                break
+            lam *= 5
+        if not improved or rel < 1e-4:
+            break
+    n = len(r)
+    st = state_of(theta)
+    # autocorrelation-corrected sample count, per block
+    neff = 0.0
+    for g, off, shape in layout:
+        neff += n_eff(r[off:off + int(np.prod(shape))].reshape(shape))
+    neff = max(neff, k + 2.0)
+    s2 = cur / max(n - k, 1)
+    A = J.T @ J
+    cov = np.linalg.pinv(A) * s2 * (n / neff)
+    se = np.sqrt(np.maximum(np.diag(cov), 0))
+    se[np.all(J == 0, axis=0)] = np.inf     # no sensitivity: not identifiable from this data
+    dbic = neff * np.log(max(cur, 1e-300) / max(rss0, 1e-300)) + k * np.log(neff)
+    # held-out
+    h0 = held_rss(prob, base)
+    h1 = held_rss(prob, st)
+    return FitResult(tuple(e.name for e in effects), theta, se, rss0, cur, n, neff, float(dbic), h0, h1, st)
+
+
+def held_rss(prob: Problem, st: State) -> float:
+    if not prob.held:
+        return float("nan")
+    key = repr(st.engine.__dict__) + repr(st.sensor.__dict__)
+    if key in prob._held_cache:
+        return prob._held_cache[key]
+    sims = prob.simulate(prob.held, [st])
+    r, _ = prob.vector(prob.held, [s[0] for s in sims], st, {})
+    prob._held_cache[key] = float(r @ r)
+    return prob._held_cache[key]

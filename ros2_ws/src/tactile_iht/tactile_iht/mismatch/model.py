@@ -1,0 +1,147 @@
+"""The tool's prediction of the recorded streams: engine rollout (replay.py) followed by its own
+sensor-side models, and the residuals real - predicted per channel group.
+
+Groups: "q" (N, 16) rad; "obj" (K, 6) object position m and orientation error rotation vector rad;
+"tac" (L, 48) tesla (16 taxels x bx, by, bz)."""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .. import constants as C
+from ..tactile.field_model import FieldModel
+from ..tactile.pointcloud import sample_object_cloud
+from ..tactile.skin import SkinConfig, SkinModel
+from .replay import EngineParams, Replayer, SimOut
+
+TAU0 = 0.005    # N*m: smoothing of the backlash side switch
+SIGMA_XT = 0.012  # m: the tool's cross-talk kernel width
+
+
+@dataclass
+class SensorParams:
+    """Sensor-side candidate parameters (defaults = no effect)."""
+
+    sensor_delay: float = 0.0                                            # s, joint-state stream
+    backlash: np.ndarray = field(default_factory=lambda: np.zeros(16))  # rad half-width per joint
+    crosstalk: float = 0.0                                               # fraction leaked from neighbours
+    hysteresis: float = 0.0                                              # T, play half-width
+    drift: float = 0.0                                                   # T/s, common linear drift
+    inv_saturation: float = 0.0                                          # 1/T; saturation level L = 1/x
+
+    def copy(self) -> "SensorParams":
+        return copy.deepcopy(self)
+
+
+@dataclass
+class State:
+    engine: EngineParams = field(default_factory=EngineParams)
+    sensor: SensorParams = field(default_factory=SensorParams)
+
+    def copy(self) -> "State":
+        return State(self.engine.copy(), self.sensor.copy())
+
+
+def crosstalk_kernel() -> np.ndarray:
+    d = np.linalg.norm(C.TAXEL_POS_PAD[:, None, :2] - C.TAXEL_POS_PAD[None, :, :2], axis=-1)
+    k = np.exp(-0.5 * (d / SIGMA_XT) ** 2)
+    np.fill_diagonal(k, 0.0)
+    return k / k.sum(1, keepdims=True)
+
+
+def play(x: np.ndarray, h: float) -> np.ndarray:
+    """Play (backlash) operator of half-width h along axis 0, vectorised over the other axes."""
+    y = np.empty_like(x)
+    y[0] = x[0]
+    lo, hi = x - h, x + h
+    for k in range(1, len(x)):
+        y[k] = np.clip(y[k - 1], lo[k], hi[k])
+    return y
+
+
+class Channel:
+    """One recording's replay and prediction, with the ideal tactile field cached per rollout."""
+
+    def __init__(self, rep: Replayer):
+        self.rep = rep
+        self.rec = rep.rec
+        self.skin = self.fm = None
+        if self.rec.has_tactile:
+            cloud = sample_object_cloud(rep.base, 400, seed=0)
+            self.skin = SkinModel(cloud.points[None], cloud.area, SkinConfig(threshold_noise=0.0), seed=0)
+            self.fm = FieldModel(seed=0)
+
+    def ideal_field(self, sim: SimOut) -> np.ndarray:
+        t = self.rec.t_tac
+        k = np.clip(np.searchsorted(sim.t, t), 0, len(sim.t) - 1)
+        quat = sim.obj_quat[k]
+        rots = Rotation.from_quat(quat[:, [1, 2, 3, 0]]).as_matrix()
+        n = len(t)
+        S = self.skin.continuous(sim.obj_pos[k], rots, np.tile(self.rep.pad_pos, (n, 1)),
+                                 np.tile(self.rep.pad_rot, (n, 1, 1)), sim.obj_linvel[k],
+                                 np.einsum("nij,nj->ni", rots, sim.obj_angvel_body[k]), env_ids=np.zeros(n, np.int64))
+        g = self.fm.gain
+        return np.stack([self.fm.signal_field(s.astype(np.float64)) for s in S]) if g is not None else S
+
+    def predict(self, sim: SimOut, st: State, cache: dict | None = None) -> dict[str, np.ndarray]:
+        rec, sen, rep = self.rec, st.sensor, self.rep
+        out = {}
+        t = rec.t_js - sen.sensor_delay
+        q = sim.at("q", t)
+        if np.any(sen.backlash != 0):
+            qd = sim.at("qd", t)
+            s = np.asarray(st.engine.torque_scale)
+            u = rep.held_command(t - st.engine.act_delay)
+            tau = np.clip(s * (rep.kp * (u - q) - rep.kd * qd), -s * rep.tau_max, s * rep.tau_max)
+            q = q - sen.backlash * np.tanh(tau / TAU0)
+        out["q"] = q
+        if rec.has_object:
+            out["obj_pos"] = sim.at("obj_pos", rec.t_pose)
+            k = np.clip(np.searchsorted(sim.t, rec.t_pose), 0, len(sim.t) - 1)
+            out["obj_quat"] = sim.obj_quat[k]
+        if rec.has_tactile:
+            key = id(sim)
+            if cache is not None and key in cache:
+                f = cache[key]
+            else:
+                f = self.ideal_field(sim)
+                if cache is not None:
+                    cache[key] = f
+            f = f.reshape(len(f), -1) if f.ndim == 3 else f
+            if sen.crosstalk:
+                K = crosstalk_kernel()
+                f3 = f.reshape(len(f), 16, 3)
+                f = (f3 + sen.crosstalk * np.einsum("ki,tia->tka", K, f3)).reshape(len(f), -1)
+            if sen.hysteresis > 0:
+                f = play(f, sen.hysteresis)
+            if sen.drift:
+                f = f + sen.drift * (rec.t_tac - rec.t_tac[0])[:, None]
+            if sen.inv_saturation > 0:
+                L = 1.0 / sen.inv_saturation
+                f = np.clip(f, -L, L)
+            out["tac"] = f
+        return out
+
+    def residual(self, pred: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        rec = self.rec
+        r = {"q": np.nan_to_num(rec.q - pred["q"])}
+        if rec.has_object:
+            rot = Rotation.from_quat(rec.obj_quat[:, [1, 2, 3, 0]]) * Rotation.from_quat(pred["obj_quat"][:, [1, 2, 3, 0]]).inv()
+            r["obj"] = np.column_stack([rec.obj_pos - pred["obj_pos"], rot.as_rotvec()])
+        if rec.has_tactile:
+            r["tac"] = rec.field.reshape(len(rec.field), -1) - pred["tac"]
+        return r
+
+
+def noise_floor(r: np.ndarray, floor: float) -> np.ndarray:
+    """Per-column white-noise std of a residual from its second differences (smooth mismatch
+    cancels): var(d2 r) = 6 sigma^2."""
+    d2 = np.diff(r, 2, axis=0)
+    return np.maximum(np.sqrt(np.mean(d2 ** 2, axis=0) / 6.0), floor)
+
+
+FLOORS = {"q": C.RAD_PER_TICK / np.sqrt(12), "obj": 2e-5, "tac": 5e-8}

@@ -1,0 +1,206 @@
+"""Replay recorded commands through the core scene, with the tool's own parameterization of the
+engine-side candidate effects (independent of how the benchmark's truth simulator applies them).
+
+The tool model is `build_spec(SceneConfig)` plus, per joint, two zero-command velocity actuators:
+`mm_fric_*` (force clamped to +-Fc: the tool's saturated-linear Coulomb law, regularisation
+velocity V0) and `mm_visc_*` (unclamped: viscous b*qd); the pad geom gets contact priority so a
+pad friction edit acts on the object-pad pair alone; with an object, a dormant internal slide
+mass (1e-6 kg) is attached so a sloshing candidate can be switched on without changing the
+model's structure. Rollouts use `mujoco.rollout` (native, threaded): the command is the
+recorded 20 Hz target held at 300 Hz (PD inside each step), shifted by the candidate actuation
+delay with linear blending between whole physics steps.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field, replace
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from .. import constants as C
+from ..pd import apply_to_model
+from ..sim.scene import SceneConfig, SceneIndex, build_spec, gravity_vector, reset_data
+from .recording import Recording
+
+V0 = 0.02            # rad/s: the tool's Coulomb regularisation velocity
+DORMANT_MASS = 1e-6  # kg
+
+
+@dataclass
+class EngineParams:
+    """Engine-side candidate parameters (no-effect values are the defaults). Arrays in CAN order."""
+
+    act_delay: float = 0.0                                                  # s
+    torque_scale: np.ndarray = field(default_factory=lambda: np.ones(16))  # actual / nominal PD torque
+    coulomb: np.ndarray = field(default_factory=lambda: np.zeros(16))      # N*m
+    viscous: np.ndarray = field(default_factory=lambda: np.zeros(16))      # N*m*s/rad
+    tilt: np.ndarray = field(default_factory=lambda: np.zeros(2))          # rad, gravity rotation about world x, y
+    mass_scale: float = 1.0                                                 # object mass factor
+    com_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))    # m, object frame
+    pad_friction: float | None = None                                      # object-pad sliding friction
+    internal_mass: float = 0.0                                              # kg moving inside the object
+    internal_freq: float = 3.0                                              # Hz of the internal mode
+
+    def copy(self) -> "EngineParams":
+        return copy.deepcopy(self)
+
+
+def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
+    spec = build_spec(cfg)
+    spec.delete(spec.key("home"))
+    prefixes = ("ff", "mf", "rf", "th")
+    links = ("base", "proximal", "medial", "distal")
+    for kind in ("fric", "visc"):
+        for i in range(C.NUM_JOINTS):
+            a = spec.add_actuator(name=f"mm_{kind}_{i}", target=f"{prefixes[i // 4]}j_{links[i % 4]}",
+                                  trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            a.set_to_velocity(kv=0.0)
+            a.ctrlrange = [-1.0, 1.0]
+            a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE if kind == "fric" else mujoco.mjtLimited.mjLIMITED_FALSE
+            a.forcerange = [-1.0, 1.0]
+    spec.geom("pad_col").priority = 1
+    if cfg.object != "none":
+        body = spec.body("object")
+        w = body.add_body(name="mm_internal", pos=[0, 0, 0])
+        w.add_joint(name="mm_internal_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1],
+                    range=[-0.02, 0.02], limited=mujoco.mjtLimited.mjLIMITED_TRUE, stiffness=0.0, damping=0.0)
+        w.add_geom(name="mm_internal_geom", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.003, 0, 0],
+                   mass=DORMANT_MASS, contype=0, conaffinity=0, rgba=[0, 0, 1, 0.2])
+    model = spec.compile()
+    idx = SceneIndex.of(model)
+    apply_to_model(model, cfg.gains, idx.act_hand)
+    if cfg.object != "none" and any(cfg.com_offset):
+        model.body_ipos[idx.obj_body] += np.asarray(cfg.com_offset, dtype=np.float64)
+        mujoco.mj_setConst(model, mujoco.MjData(model))
+    return model
+
+
+class Replayer:
+    """Replays one recording. `run([EngineParams, ...])` -> list of SimOut on the physics grid."""
+
+    def __init__(self, cfg: SceneConfig, rec: Recording, nthread: int = 2):
+        self.cfg, self.rec = cfg, rec
+        if rec.has_object and cfg.object == "none":
+            raise ValueError(f"{rec.name} has an object pose stream but the scene config has object 'none'")
+        self.base = tool_model(cfg)
+        m = self.base
+        self.idx = SceneIndex.of(m)
+        self.fric = np.array([m.actuator(f"mm_fric_{i}").id for i in range(16)])
+        self.visc = np.array([m.actuator(f"mm_visc_{i}").id for i in range(16)])
+        self.kp, self.kd, self.tau_max = cfg.gains.arrays()
+        self.dt = m.opt.timestep
+        self.t0 = float(rec.t_js[0])
+        self.nstep = int(np.ceil(rec.duration / self.dt)) + 2
+        self.t_grid = self.t0 + self.dt * np.arange(1, self.nstep + 1)
+        self.datas = [mujoco.MjData(m) for _ in range(max(1, nthread))]
+        d = self.datas[0]
+        q0 = np.array([np.interp(self.t0, rec.t_js[np.isfinite(rec.q[:, j])], rec.q[np.isfinite(rec.q[:, j]), j])
+                       for j in range(16)])
+        pos = quat = None
+        if rec.has_object:
+            pos = np.array([np.interp(self.t0, rec.t_pose, rec.obj_pos[:, k]) for k in range(3)])
+            quat = rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))]
+        reset_data(m, d, q0, pos, quat)
+        self.q0 = q0
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state0 = np.zeros(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, self.state0, spec)
+        self.pad_pos = d.xpos[self.idx.pad_body].copy()
+        self.pad_rot = d.xmat[self.idx.pad_body].reshape(3, 3).copy()
+        self.internal_body = m.body("mm_internal").id if rec.has_object else -1
+        self.internal_jnt = m.joint("mm_internal_slide").id if rec.has_object else -1
+
+    # ------------------------------------------------------------------------------------------
+    def held_command(self, t: np.ndarray) -> np.ndarray:
+        """Zero-order hold of the recorded targets at times t. (n, 16)."""
+        rec = self.rec
+        k = np.searchsorted(rec.t_cmd, t, side="right") - 1
+        u = rec.q_cmd[np.clip(k, 0, len(rec.t_cmd) - 1)].copy()
+        u[k < 0] = self.q0
+        return u
+
+    def control(self, act_delay: float) -> np.ndarray:
+        """(nstep, nu) controls; step k integrates from t_grid[k] - dt."""
+        t_start = self.t_grid - self.dt
+        n = np.floor(act_delay / self.dt)
+        a = act_delay / self.dt - n
+        u = (1 - a) * self.held_command(t_start - n * self.dt) + a * self.held_command(t_start - (n + 1) * self.dt)
+        ctrl = np.zeros((self.nstep, self.base.nu))
+        ctrl[:, self.idx.act_hand] = u
+        return ctrl
+
+    def model_for(self, p: EngineParams) -> mujoco.MjModel:
+        m = copy.copy(self.base)
+        ia = self.idx.act_hand
+        s = np.asarray(p.torque_scale, float)
+        m.actuator_gainprm[ia, 0] = s * self.kp
+        m.actuator_biasprm[ia, 1] = -s * self.kp
+        m.actuator_biasprm[ia, 2] = -s * self.kd
+        m.actuator_forcerange[ia] = np.stack([-s * self.tau_max, s * self.tau_max], 1)
+        fc = np.maximum(np.asarray(p.coulomb, float), 0.0)
+        m.actuator_gainprm[self.fric, 0] = fc / V0
+        m.actuator_biasprm[self.fric, 2] = -fc / V0
+        m.actuator_forcerange[self.fric] = np.stack([-fc, fc], 1)
+        b = np.asarray(p.viscous, float)
+        m.actuator_gainprm[self.visc, 0] = b
+        m.actuator_biasprm[self.visc, 2] = -b
+        g = gravity_vector(self.cfg.tilt_deg)
+        ax, ay = p.tilt
+        rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
+        ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
+        m.opt.gravity[:] = ry @ rx @ g
+        if self.rec.has_object:
+            ob = self.idx.obj_body
+            m.body_mass[ob] = self.base.body_mass[ob] * p.mass_scale
+            m.body_inertia[ob] = self.base.body_inertia[ob] * p.mass_scale
+            m.body_ipos[ob] = self.base.body_ipos[ob] + np.asarray(p.com_offset)
+            if p.pad_friction is not None:
+                m.geom_friction[self.idx.pad_geom, 0] = p.pad_friction
+            mi = max(p.internal_mass, DORMANT_MASS)
+            m.body_mass[self.internal_body] = mi
+            m.body_inertia[self.internal_body] = 0.4 * mi * 0.003 ** 2
+            m.jnt_stiffness[self.internal_jnt] = mi * (2 * np.pi * p.internal_freq) ** 2 if p.internal_mass > 0 else 0.0
+            m.dof_damping[m.jnt_dofadr[self.internal_jnt]] = 2 * 0.1 * mi * 2 * np.pi * p.internal_freq if p.internal_mass > 0 else 0.0
+        return m
+
+    def run(self, params: list[EngineParams]) -> list["SimOut"]:
+        models = [self.model_for(p) for p in params]
+        delays = sorted({round(p.act_delay, 9) for p in params})
+        ctrls = {d: self.control(d) for d in delays}
+        control = np.stack([ctrls[round(p.act_delay, 9)] for p in params])
+        state, _ = mujoco.rollout.rollout(models, self.datas, self.state0[None], control)
+        nq, nv = self.base.nq, self.base.nv
+        out = []
+        for i in range(len(params)):
+            qpos = state[i, :, 1:1 + nq]
+            qvel = state[i, :, 1 + nq:1 + nq + nv]
+            o = SimOut(t=self.t_grid, q=qpos[:, self.idx.qpos_hand], qd=qvel[:, self.idx.dof_hand])
+            if self.rec.has_object:
+                a = self.idx.obj_qpos
+                o.obj_pos, o.obj_quat = qpos[:, a:a + 3], qpos[:, a + 3:a + 7]
+                v = self.idx.obj_dof
+                o.obj_linvel, o.obj_angvel_body = qvel[:, v:v + 3], qvel[:, v + 3:v + 6]
+            out.append(o)
+        return out
+
+
+@dataclass
+class SimOut:
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    obj_pos: np.ndarray | None = None
+    obj_quat: np.ndarray | None = None
+    obj_linvel: np.ndarray | None = None
+    obj_angvel_body: np.ndarray | None = None
+
+    def at(self, name: str, t: np.ndarray) -> np.ndarray:
+        """Linear interpolation of a (n, ...) output to times t."""
+        y = getattr(self, name)
+        flat = y.reshape(len(self.t), -1)
+        out = np.empty((len(t), flat.shape[1]))
+        for c in range(flat.shape[1]):
+            out[:, c] = np.interp(t, self.t, flat[:, c])
+        return out.reshape((len(t),) + y.shape[1:])

@@ -1,0 +1,46 @@
+"""End-to-end recoveries on short generated recordings (the generator's labels are only used
+here, for scoring)."""
+import numpy as np
+import pytest
+import yaml
+
+from tactile_iht.mismatch.analyze import analyze
+from tactile_iht.mismatch.overlay import apply_overlay, load_overlay
+from tactile_iht.mismatch.report import write_report
+from tactile_iht.mismatch.synthetic import FLEX, generate
+from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model
+
+
+def _pair(scen, eff, seed, dur=8.0, hdur=5.0):
+    tr, _ = generate(scen, eff, seed, dur, "excite")
+    ho, _ = generate(scen, eff, seed + 1000, hdur, "task")
+    return SceneConfig(object=tr.meta["object"]), tr, ho
+
+
+def test_clean_recording_yields_nothing():
+    cfg, tr, ho = _pair("free", {}, 21)
+    a = analyze(cfg, [tr], [ho], progress=lambda s: None)
+    assert a.accepted == [] and a.verdict == "nothing_missing"
+
+
+def test_coulomb_named_recovered_and_overlay(tmp_path):
+    cfg, tr, ho = _pair("free", {"coulomb": {"Fc": 0.04}}, 22)
+    a = analyze(cfg, [tr], [ho], progress=lambda s: None)
+    assert a.accepted[0]["effects"][0]["effect"] == "coulomb"
+    assert np.mean(a.state.engine.coulomb[FLEX]) == pytest.approx(0.04, rel=0.2)
+    assert a.residual["after"]["held"]["q"] < 0.5 * a.residual["before"]["held"]["q"]
+    js = write_report(a, tmp_path)
+    assert js["top1"] == "coulomb" and (tmp_path / "report.md").exists() and (tmp_path / "residual_channels.png").exists()
+    ov = load_overlay(tmp_path / "overlay.yaml")
+    m = build_model(SceneConfig(object="none"))
+    apply_overlay(m, ov)
+    idx = SceneIndex.of(m)
+    assert m.dof_frictionloss[idx.dof_hand[1]] == pytest.approx(0.04, rel=0.2)
+    assert m.dof_frictionloss[idx.dof_hand[0]] == 0.0 or "joint_0.0" in ov["engine"]["frictionloss"]
+
+
+def test_actuation_delay_named_and_recovered():
+    cfg, tr, ho = _pair("contact", {"actuation_delay": {"d": 0.04}}, 23, 6.0, 5.0)
+    a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=["actuation_delay", "sensor_delay", "tilt"])
+    assert a.accepted[0]["effects"][0]["effect"] == "actuation_delay"
+    assert a.state.engine.act_delay == pytest.approx(0.04, rel=0.2)

@@ -1,0 +1,63 @@
+"""Bad input: clear messages, never a confident wrong answer."""
+import numpy as np
+import pytest
+
+from tactile_iht import constants as C
+from tactile_iht.mismatch.__main__ import main
+from tactile_iht.mismatch.recording import Recording, RecordingError, excitation_report, validate
+
+
+def _rec(dur=6.0, moving=True):
+    t_js = np.arange(0, dur, 1 / 300)
+    t_cmd = np.arange(0, dur, 1 / 20)
+    amp = 0.2 if moving else 0.0
+    q_cmd = np.tile(C.HOME_POSE, (len(t_cmd), 1)) + amp * np.sin(2 * np.pi * 0.5 * t_cmd)[:, None]
+    q = np.tile(C.HOME_POSE, (len(t_js), 1)) + amp * np.sin(2 * np.pi * 0.5 * t_js)[:, None]
+    return Recording("r", t_cmd, q_cmd, t_js, q, np.zeros_like(q), np.zeros_like(q))
+
+
+def test_valid_recording_passes():
+    assert validate(_rec()) == []
+
+
+def test_too_short():
+    with pytest.raises(RecordingError, match="too short.*need >= 4"):
+        validate(_rec(2.0))
+
+
+def test_clock_jump_backwards_and_gap():
+    r = _rec()
+    r.t_js = r.t_js.copy(); r.t_js[900:] -= 1.0
+    with pytest.raises(RecordingError, match="clock jump in /allegro/joint_states"):
+        validate(r)
+    r = _rec()
+    r.t_cmd = r.t_cmd.copy(); r.t_cmd[60:] += 2.0
+    with pytest.raises(RecordingError, match="clock jump or dropout in /allegro/joint_cmd"):
+        validate(r)
+
+
+def test_mismatched_joint_names():
+    r = _rec()
+    r.joint_names = tuple(n.replace("joint_3.0", "finger_3") for n in C.JOINT_NAMES)
+    with pytest.raises(RecordingError, match=r"missing \['joint_3.0'\], unexpected \['finger_3'\]"):
+        validate(r)
+
+
+def test_unexciting_recording_names_unidentifiable_effects():
+    rep = excitation_report(_rec(moving=False))
+    assert "coulomb" in rep and "multisine" in rep["coulomb"]
+    assert "object_mass" in rep and "/object/pose" in rep["object_mass"]
+    assert "taxel_crosstalk" in rep
+    assert "actuation_vs_sensor_delay" in rep
+
+
+def test_cli_missing_topics_and_no_held_out(tmp_path, capsys):
+    r = _rec()
+    np.savez(tmp_path / "nocmd.npz", t_js=r.t_js, q=r.q)
+    assert main([str(tmp_path / "nocmd.npz"), "--held-out", str(tmp_path / "nocmd.npz"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing streams ['t_cmd', 'q_cmd']" in capsys.readouterr().err
+    p = r.save(tmp_path / "ok.npz")
+    assert main([str(p), "--out", str(tmp_path / "o")]) == 2
+    assert "need a held-out recording" in capsys.readouterr().err
+    assert main([str(tmp_path / "absent.npz"), "--out", str(tmp_path / "o")]) == 2
+    assert "does not exist" in capsys.readouterr().err
