@@ -1,6 +1,6 @@
 """``python -m tactile_iht.analysis --manifest runs.yaml --out DIR``: the whole analysis, reproducibly.
 
-Writes to DIR: latent_tsne.png, latent_dispersion.{csv,md,png}, latent_correlation.{csv,md},
+Writes to DIR: latent_tsne.{png,csv}, latent_dispersion.{csv,md,png}, latent_correlation.{csv,md},
 gait_section_std.{csv,md} (per policy and finger), gait_section_std_groups.{csv,md} (per policy,
 object, tilt), gait_section_joints.csv (per rollout and joint), phase_portraits.png,
 problems.md (what was skipped and why), report.md (all tables) and summary.json.
@@ -21,7 +21,7 @@ from . import figures, gait, latent
 from .gait import GaitConfig
 from .loader import OutcomeConfig, load_manifest, load_rollout
 from .rollout import InputError, Rollout, check_extrinsics
-from .tables import write_table
+from .tables import write_csv, write_table
 
 
 @dataclasses.dataclass
@@ -41,7 +41,10 @@ class AnalysisConfig:
     portrait_policies: Optional[tuple] = None
     """Two policy labels for the phase-portrait figure (None: the first two in manifest order)."""
     reference_policy: Optional[str] = None
-    """Policy the section spread is compared to, % (None: the second portrait policy)."""
+    """Policy the section spread is compared to, % (None: the first whose label contains
+    "proprio", else the first policy)."""
+    figures: bool = True
+    """Draw the PNGs (and the t-SNE, which exists only for its picture and latent_tsne.csv)."""
     gait: GaitConfig = dataclasses.field(default_factory=GaitConfig)
     outcome: OutcomeConfig = dataclasses.field(default_factory=OutcomeConfig)
 
@@ -76,21 +79,16 @@ def analyse(rollouts: Sequence[Rollout], out: Path, cfg: AnalysisConfig = Analys
         report.append(write_table(rows, out / "latent_dispersion", "Extrinsics dispersion per group",
                                   f"Mean distance of z_hat to the group centroid (latent units), "
                                   f"{cfg.ci:.0%} bootstrap CI over rollouts ({cfg.n_boot} resamples)."))
-        figures.plot_dispersion(rows, out / "latent_dispersion.png")
+        if cfg.figures:
+            figures.plot_dispersion(rows, out / "latent_dispersion.png")
+            summary["outputs"].append("latent_dispersion.png")
         corr = latent.success_correlation(with_z, rows)
         report.append(write_table(corr, out / "latent_correlation", "Dispersion vs success",
                                   "Negative: dispersed z_hat goes with failure."))
         summary["latent"] = {"groups": rows, "correlation": corr}
-        summary["outputs"] += ["latent_dispersion.csv", "latent_dispersion.png", "latent_correlation.csv"]
-        try:
-            log(f"latent space: t-SNE of up to {cfg.tsne_max_points} samples ...")
-            t0 = time.monotonic()
-            y, owner = latent.tsne_embedding(with_z, cfg.tsne_max_points, cfg.perplexity, cfg.seed)
-            figures.plot_tsne(y, owner, with_z, out / "latent_tsne.png")
-            summary["outputs"].append("latent_tsne.png")
-            log(f"latent space: t-SNE done in {time.monotonic() - t0:.1f} s")
-        except ValueError as e:
-            problems.append(f"latent space: no t-SNE: {e}")
+        summary["outputs"] += ["latent_dispersion.csv", "latent_correlation.csv"]
+        if cfg.figures:
+            _tsne(with_z, out, cfg, summary, problems)
 
     # ---- gait ---------------------------------------------------------------------------------
     sections = []
@@ -108,7 +106,8 @@ def analyse(rollouts: Sequence[Rollout], out: Path, cfg: AnalysisConfig = Analys
             if p not in policies:
                 problems.append(f"gait: portrait policy {p!r} has no usable rollout (have {policies})")
         chosen = [p for p in chosen if p in policies]
-        ref = cfg.reference_policy or (chosen[1] if len(chosen) > 1 else None)
+        # The paper compares tactile policies to Proprio-Only; without a choice, use that one.
+        ref = cfg.reference_policy or next((p for p in policies if "proprio" in p.lower()), policies[0])
         unit = "rad"
         note = (f"Standard deviation (ddof={cfg.gait.ddof}) of the joint position at the crossings of "
                 f"q_dot = 0 ({cfg.gait.direction}), {unit}; mean over a finger's joints and the rollouts."
@@ -118,13 +117,14 @@ def analyse(rollouts: Sequence[Rollout], out: Path, cfg: AnalysisConfig = Analys
         grows = gait.spread_table(secs, ("policy", "object", "tilt"), ref)
         report.append(write_table(grows, out / "gait_section_std_groups",
                                   "Poincaré section spread per policy, object and tilt", note))
-        from .tables import write_csv
         write_csv(gait.joint_rows(secs), out / "gait_section_joints.csv")
         pairs = [next(pair for pair in sections if pair[1].policy == p) for p in chosen]
-        figures.plot_phase_portraits(pairs, out / "phase_portraits.png", cfg.gait.direction)
         summary["gait"] = {"per_policy": rows, "per_group": grows, "portraits": [r.name for r, _ in pairs]}
-        summary["outputs"] += ["gait_section_std.csv", "gait_section_std_groups.csv",
-                               "gait_section_joints.csv", "phase_portraits.png"]
+        summary["outputs"] += ["gait_section_std.csv", "gait_section_std_groups.csv", "gait_section_joints.csv"]
+        if cfg.figures:
+            log("gait: drawing the phase portraits ...")
+            figures.plot_phase_portraits(pairs, out / "phase_portraits.png", cfg.gait.direction)
+            summary["outputs"].append("phase_portraits.png")
 
     notes = [f"{r.name}: {n}" for r in rollouts for n in r.notes]
     text = "# Problems\n\n" + ("".join(f"- {p}\n" for p in problems) or "none\n")
@@ -132,11 +132,28 @@ def analyse(rollouts: Sequence[Rollout], out: Path, cfg: AnalysisConfig = Analys
         text += "\n# Notes\n\n" + "".join(f"- {n}\n" for n in notes)
     (out / "problems.md").write_text(text)
     report.append("\n" + text.replace("# ", "## "))
-    (out / "report.md").write_text("\n".join(report))
+    (out / "report.md").write_text("\n".join(report).rstrip("\n") + "\n")
     summary["problems"] = problems
     summary["notes"] = notes
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
     return summary
+
+
+def _tsne(rollouts: Sequence[Rollout], out: Path, cfg: AnalysisConfig, summary: dict, problems: list) -> None:
+    """The t-SNE picture and its coordinates (latent_tsne.csv, to restyle the figure elsewhere)."""
+    log(f"latent space: t-SNE of up to {cfg.tsne_max_points} samples ...")
+    t0 = time.monotonic()
+    try:
+        y, owner = latent.tsne_embedding(rollouts, cfg.tsne_max_points, cfg.perplexity, cfg.seed)
+    except ValueError as e:
+        problems.append(f"latent space: no t-SNE: {e}")
+        return
+    figures.plot_tsne(y, owner, rollouts, out / "latent_tsne.png")
+    write_csv([{"rollout": rollouts[i].name, "policy": rollouts[i].policy, "object": rollouts[i].object,
+                "tilt": rollouts[i].tilt, "success": rollouts[i].success, "x": float(a), "y": float(b)}
+               for i, (a, b) in zip(owner, y)], out / "latent_tsne.csv")
+    summary["outputs"] += ["latent_tsne.png", "latent_tsne.csv"]
+    log(f"latent space: t-SNE done in {time.monotonic() - t0:.1f} s")
 
 
 def _jsonable(x):
@@ -163,6 +180,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, Path, Analys
     p.add_argument("--perplexity", type=float, default=d.perplexity)
     p.add_argument("--portrait-policies", nargs=2, metavar=("A", "B"), default=None)
     p.add_argument("--reference-policy", default=None)
+    p.add_argument("--no-figures", action="store_true", help="numbers only: no PNGs, no t-SNE")
     p.add_argument("--direction", choices=("down", "up"), default=d.gait.direction,
                    help="section crossing direction of q_dot = 0")
     p.add_argument("--velocity", choices=("auto", "recorded", "derivative"), default=d.gait.velocity)
@@ -175,7 +193,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, Path, Analys
     cfg = AnalysisConfig(seed=a.seed, n_boot=a.n_boot, tsne_max_points=a.tsne_max_points,
                          perplexity=a.perplexity,
                          portrait_policies=tuple(a.portrait_policies) if a.portrait_policies else None,
-                         reference_policy=a.reference_policy,
+                         reference_policy=a.reference_policy, figures=not a.no_figures,
                          gait=GaitConfig(direction=a.direction, velocity=a.velocity),
                          outcome=OutcomeConfig(axis=tuple(a.axis), horizon_s=a.horizon))
     return a.manifest, a.out, cfg
@@ -197,7 +215,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             problems.append(f"load: skipped: {e}")
             log(f"[{i + 1}/{len(entries)}] {entry.path}: SKIPPED: {e}")
             continue
-        problems += [f"load: {p}" for p in probs]
+        # Missing arrays are reported by the analysis that skips the rollout for them.
+        problems += [f"load: {p}" for p in probs if p not in r.absent.values()]
         rollouts.append(r)
         nq = 0 if r.q is None else len(r.q)
         nz = 0 if r.z_hat is None else len(r.z_hat)

@@ -68,13 +68,13 @@ def plot_dispersion(rows: Sequence[dict], path: Path) -> None:
     rate = np.array([r["success_rate"] for r in rows])
     cmap = plt.get_cmap("RdYlGn")
     colors = [cmap(x) if np.isfinite(x) else "#8c8c8c" for x in rate]
-    fig, ax = plt.subplots(figsize=(max(4.0, 0.7 * len(rows) + 1.5), 3.6), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.8 * len(rows) + 2.0), 4.0), constrained_layout=True)
     ax.bar(np.arange(len(rows)), d, yerr=err, color=colors, capsize=3, edgecolor="k", linewidth=0.5)
     ax.set_xticks(np.arange(len(rows)), labels, rotation=45, ha="right")
-    ax.set_ylabel("dispersion of $\\hat z_t$ (mean distance to centroid, latent units)")
+    ax.set_ylabel("$\\hat z_t$ dispersion (latent units)")
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, 1))
     fig.colorbar(sm, ax=ax, label="success rate")
-    ax.set_title("Extrinsics dispersion per group (bars: 95 % bootstrap CI)")
+    ax.set_title("Mean distance of $\\hat z_t$ to its group centroid\n(error bars: bootstrap CI)")
     fig.savefig(path)
     plt.close(fig)
 
@@ -83,34 +83,41 @@ def plot_phase_portraits(pairs: Sequence[tuple[Rollout, Sections]], path: Path,
                          direction: str = "down") -> None:
     """Phase portraits (q, q_dot) of all 16 joints, one block of 4 x 4 panels per rollout.
 
-    pairs: two (rollout, sections) of different policies, shown side by side. Rows = fingers,
-    columns = the finger's joints; the section q_dot = 0 is drawn, its counted crossings marked.
+    pairs: (rollout, sections) of different policies (normally two), shown side by side. Rows =
+    fingers, columns = the finger's joints; the section q_dot = 0 is drawn, its counted crossings
+    marked, and each panel's title gives the spread of those crossings.
     """
     plt = _pyplot()
     n = len(pairs)
-    fig, axes = plt.subplots(4, 4 * n, figsize=(3.0 * 4 * n * 0.62, 8.4), constrained_layout=True)
-    axes = np.atleast_2d(axes)
+    # A fixed grid (not constrained_layout, which costs seconds for 32 panels), with a narrow
+    # spacer column between the policies' blocks.
+    ratios = sum(([1.0] * 4 + [0.3] for _ in range(n)), [])[:-1]
+    fig = plt.figure(figsize=(2.3 * 4 * n + 0.7 * (n - 1), 8.6))
+    gs = fig.add_gridspec(4, len(ratios), width_ratios=ratios, left=0.06, right=0.99, top=0.9, bottom=0.1,
+                          wspace=0.38, hspace=0.45)
     arrow = "↓" if direction == "down" else "↑"
-    handles = None
+    handles = []
     for b, (r, s) in enumerate(pairs):
         q = np.asarray(r.q)
         for j in range(16):
-            ax = axes[j // 4, 4 * b + j % 4]
-            h1, = ax.plot(q[:, j], s.qdot[:, j], lw=0.5, color=f"C{b}", alpha=0.8, label="trajectory")
-            h2 = ax.axhline(0.0, color="k", lw=0.8, ls="--", label=f"Poincaré section $\\dot q = 0$ ({arrow})")
-            h3 = ax.scatter(s.points[j], np.zeros_like(s.points[j]), s=14, color="#d62728", zorder=3,
-                            label="section crossings")
+            ax = fig.add_subplot(gs[j // 4, 5 * b + j % 4])
+            line, = ax.plot(q[:, j], s.qdot[:, j], lw=0.5, color=f"C{b}", alpha=0.8,
+                            label=f"trajectory, {r.policy}")
+            sec = ax.axhline(0.0, color="k", lw=0.8, ls="--", label=f"Poincaré section $\\dot q = 0$ ({arrow})")
+            pts = ax.scatter(s.points[j], np.zeros_like(s.points[j]), s=12, color="#d62728", zorder=3,
+                             label="section crossings")
             sd = s.std[j]
-            ax.set_title(f"{JOINT_NAMES[j]}  σ = {sd * 1e3:.1f} mrad" if np.isfinite(sd) else
-                         f"{JOINT_NAMES[j]}  σ = n/a")
+            ax.set_title(f"{JOINT_NAMES[j]}: σ = {sd * 1e3:.1f} mrad" if np.isfinite(sd) else
+                         f"{JOINT_NAMES[j]}: σ = n/a", fontsize=8)
             if j // 4 == 3:
                 ax.set_xlabel("q (rad)")
             if j % 4 == 0:
                 ax.set_ylabel(f"{FINGERS[j // 4]}\n$\\dot q$ (rad/s)")
             ax.tick_params(labelsize=7)
-            handles = [h1, h2, h3]
-        axes[0, 4 * b].annotate(f"{r.policy}  ({r.object} {r.tilt:g}°, {Path(r.name).name})",
-                                xy=(0, 1.25), xycoords="axes fraction", fontsize=11, fontweight="bold")
-    fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
-    fig.savefig(path)
+        handles.append(line)
+        x0 = gs[0, 5 * b].get_position(fig).x0
+        fig.text(x0, 0.955, f"{r.policy}  ({r.object} {r.tilt:g}°, {Path(r.name).name})",
+                 fontsize=11, fontweight="bold")
+    fig.legend(handles=handles + [sec, pts], loc="lower center", ncol=len(handles) + 2, frameon=False)
+    fig.savefig(path, dpi=150)
     plt.close(fig)

@@ -124,14 +124,18 @@ def _corr(name, statistic, x, y, fn) -> dict:
 
 
 def tsne_embedding(rollouts: Sequence[Rollout], max_points: int = 3000, perplexity: float = 30.0,
-                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                   seed: int = 0, threads: Optional[int] = 1) -> tuple[np.ndarray, np.ndarray]:
     """2-D t-SNE of z_hat from all rollouts.
 
     Each rollout contributes at most max_points / R evenly spaced samples (deterministic, and no
     rollout dominates by length). Perplexity is capped at (N - 1) / 3 so small sets still embed.
+    threads: OpenMP threads for sklearn's Barnes-Hut gradient (None: sklearn's default). One by
+    default: on a shared machine with busy cores, two threads measured 12x slower than one
+    (OpenMP waits at every iteration's barrier for a descheduled thread).
     Returns (Y (N, 2) embedding, owner (N,) index into ``rollouts``).
     """
     from sklearn.manifold import TSNE  # imported here: it costs about 1 s
+    from threadpoolctl import threadpool_limits
 
     per = max(2, max_points // max(1, len(rollouts)))
     zs, owner = [], []
@@ -144,5 +148,6 @@ def tsne_embedding(rollouts: Sequence[Rollout], max_points: int = 3000, perplexi
     if len(z) < 4:
         raise ValueError(f"t-SNE needs at least 4 z_hat samples in all, got {len(z)}")
     perp = float(min(perplexity, (len(z) - 1) / 3.0))
-    y = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed).fit_transform(z)
+    with threadpool_limits(limits=threads, user_api="openmp"):
+        y = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed).fit_transform(z)
     return y, owner

@@ -1,10 +1,12 @@
 """Recordings -> :class:`Rollout` arrays, and the manifest that labels them.
 
-A recording is a rosbag2 directory (MCAP or sqlite3) or a bare ``.mcap`` file with
+A recording is a rosbag2 directory (MCAP storage, as the project's recorder writes) or a bare
+``.mcap`` file, read with :mod:`tactile_iht.io`, with
 ``/allegro/joint_states`` and ``/policy/extrinsics`` (sensor_msgs/JointState; z_hat in
 ``position`` under the names z_0..z_7) and, for the outcome, ``/object/pose``
-(geometry_msgs/PoseStamped). Message times are the header stamps (sim time in simulation),
-falling back to the bag's receive time when a stamp is zero.
+(geometry_msgs/PoseStamped). JointState columns are read by name, so recordings (or messages)
+with different joint orders give the same CAN-order arrays. Message times are the header stamps
+(sim time in simulation), falling back to the bag's receive time when a stamp is zero.
 
 Manifest (YAML or CSV), one entry per recording; relative paths are relative to the manifest::
 
@@ -28,7 +30,7 @@ import yaml
 from tactile_iht.constants import (EXTRINSICS_NAMES, JOINT_NAMES, TOPIC_JOINT_STATES, TOPIC_OBJECT_POSE,
                                    TOPIC_POLICY_EXTRINSICS)
 
-from .rollout import InputError, Rollout, outcome_from_positions, reorder_joints
+from .rollout import InputError, Rollout, outcome_from_positions
 
 
 @dataclasses.dataclass
@@ -110,121 +112,104 @@ def load_manifest(path: str | Path) -> list[ManifestEntry]:
     return entries
 
 
-def read_topics(path: Path, topics: tuple[str, ...]) -> tuple[dict[str, list], dict]:
-    """All messages of ``topics`` in a recording, and the bag's custom_data.
-
-    Returns ({topic: [(time_s, msg), ...]}, custom_data). time_s: header stamp, or the receive
-    time when the stamp is zero. The one place that touches the bag format (rosbags AnyReader).
-    """
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    out: dict[str, list] = {t: [] for t in topics}
-    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        conns = [c for c in reader.connections if c.topic in topics]
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            st = getattr(getattr(msg, "header", None), "stamp", None)
-            stamp = st.sec + st.nanosec * 1e-9 if st is not None else 0.0
-            out[conn.topic].append((stamp if stamp > 0 else log_ns * 1e-9, msg))
-    custom = {}
-    meta = path / "metadata.yaml" if path.is_dir() else None
-    if meta is not None and meta.is_file():
-        info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
-        custom = info.get("custom_data") or {}
-    return out, custom
+def _times(series) -> np.ndarray:
+    """(N,) s: header stamps, or the receive time where a stamp is zero (a publisher without clock)."""
+    stamp, recv = series.stamp, series.recv
+    return np.where(series.stamp_ns > 0, stamp, recv)
 
 
-def _joint_arrays(msgs: list, names: tuple[str, ...], what: str, notes: list):
-    """JointState messages -> (t (N,), position (N, len(names)), velocity or None), by name."""
-    t, pos, vel = [], [], []
-    first_order, changed, vel_ok = None, False, True
-    for i, (ts, m) in enumerate(msgs):
-        mnames = list(m.name)
-        p = np.asarray(m.position, dtype=np.float64)
-        if len(p) != len(mnames):
-            raise InputError(f"{what}: message {i} has {len(mnames)} names but {len(p)} positions")
-        if first_order is None:
-            first_order = mnames
-        elif mnames != first_order:
-            changed = True
-        if mnames != list(names):
-            p = _reorder(p, mnames, names, f"{what} message {i}")
-        v = np.asarray(m.velocity, dtype=np.float64)
-        if len(v) == len(mnames) and vel_ok:
-            vel.append(v if mnames == list(names) else _reorder(v, mnames, names, what))
-        else:
-            vel_ok = False
-        t.append(ts)
-        pos.append(p)
-    if changed:
-        notes.append(f"{what}: the joint order changes between messages; read by name")
-    t = np.asarray(t)
-    pos = np.asarray(pos)
-    velocity = np.asarray(vel) if vel_ok else None
-    # A repeated or backward stamp (a restarted clock, a duplicated message) would break the
-    # derivative and the interpolation: keep only samples later than everything before them.
+def _increasing(t: np.ndarray, what: str, notes: list) -> np.ndarray:
+    """Mask of samples later than everything before them. A repeated or backward stamp (a
+    restarted clock, a duplicated message) would break the derivative and the interpolation."""
     keep = np.concatenate([[True], t[1:] > np.maximum.accumulate(t)[:-1]]) if len(t) else np.zeros(0, bool)
     if not np.all(keep):
         notes.append(f"{what}: dropped {int(np.sum(~keep))} message(s) with non-increasing stamps")
-    return t[keep], pos[keep], None if velocity is None else velocity[keep]
+    return keep
 
 
-def _reorder(values, mnames, names, what):
-    if tuple(names) == JOINT_NAMES:
-        return reorder_joints(values, mnames, what)
-    missing = [n for n in names if n not in mnames]
-    if missing:
-        raise InputError(f"{what}: missing names {missing}; expected {list(names)}")
-    return values[[mnames.index(n) for n in names]]
+def _joint_arrays(series, names: tuple[str, ...], what: str, notes: list, problems: list):
+    """A JointSeries read by name -> (t (N,), position (N, len(names)), velocity or None).
+
+    Raises :class:`InputError` naming the joints no message carried (the reader leaves NaN there).
+    """
+    pos = series.position
+    absent = [n for k, n in enumerate(names) if pos.shape[0] and np.all(np.isnan(pos[:, k]))]
+    if absent or len(series) == 0:
+        # The reader's remarks name what the messages carried instead (its list of the names it
+        # reads repeats ours: cut it).
+        why = "; ".join(p.split("; reading")[0] for p in problems)
+        head = f"{what}: missing names {absent}" if absent else f"{what}: no usable message"
+        raise InputError(head + f" (expected {names[0]}..{names[-1]})" + (f"; reader: {why}" if why else ""))
+    bad = np.any(np.isnan(pos), axis=1)
+    if np.any(bad):
+        notes.append(f"{what}: dropped {int(bad.sum())} message(s) lacking some of the names")
+    t = _times(series)[~bad]
+    pos = pos[~bad]
+    vel = series.velocity[~bad] if series.velocity.shape == series.position.shape else None
+    if vel is not None and np.any(np.isnan(vel)):
+        vel = None  # some messages without velocity: derive it from the positions instead
+    keep = _increasing(t, what, notes)
+    return t[keep], pos[keep], None if vel is None else vel[keep]
 
 
 def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig()) -> tuple[Rollout, list[str]]:
-    """Build one :class:`Rollout` from a recording.
+    """Build one :class:`Rollout` from a recording (read with :func:`tactile_iht.io.read_bag`).
 
-    Missing parts do not raise: the array stays ``None`` and the returned problem list says what
-    is missing (the analysis that needs it then skips this rollout). Raises :class:`InputError`
+    Missing parts do not raise: the array stays ``None``, ``Rollout.absent`` and the returned
+    problem list say why (the analysis that needs it then skips this rollout with that reason). Raises :class:`InputError`
     only when the recording cannot be opened at all or has no policy label.
     """
+    from tactile_iht.io import BagError, read_bag
+
     path = Path(entry.path)
-    if not path.exists():
-        raise InputError(f"{path}: recording does not exist")
+    topics = (TOPIC_JOINT_STATES, TOPIC_POLICY_EXTRINSICS, TOPIC_OBJECT_POSE)
     try:
-        msgs, custom = read_topics(path, (TOPIC_JOINT_STATES, TOPIC_POLICY_EXTRINSICS, TOPIC_OBJECT_POSE))
-    except InputError:
-        raise
-    except Exception as e:  # rosbags raises its own types for every kind of damaged bag
-        raise InputError(f"{path}: cannot read the recording ({type(e).__name__}: {e})") from None
+        bag = read_bag(path, topics=topics)
+    except BagError as e:
+        raise InputError(f"{path}: cannot read the recording: {e}") from None
+    custom = bag.labels
     policy = entry.policy or custom.get("policy")
     if not policy:
         raise InputError(f"{path}: no policy label (give 'policy' in the manifest or in the bag's custom_data)")
-    tilt = entry.tilt if entry.tilt is not None else float(custom.get("tilt", custom.get("tilt_deg", 0.0)))
-    r = Rollout(name=str(path), policy=str(policy), object=entry.object or str(custom.get("object", "")),
+    try:
+        tilt = entry.tilt if entry.tilt is not None else float(custom.get("tilt", custom.get("tilt_deg", 0.0)))
+    except ValueError:
+        raise InputError(f"{path}: custom_data tilt {custom.get('tilt', custom.get('tilt_deg'))!r} "
+                         "is not a number of degrees") from None
+    r = Rollout(name=str(path), policy=str(policy), object=entry.object or custom.get("object", ""),
                 tilt=float(tilt))
     problems = []
-    js = msgs[TOPIC_JOINT_STATES]
-    if not js:
-        problems.append(f"{path}: no joint states on {TOPIC_JOINT_STATES}")
-    else:
+    if bag.partial:
+        r.notes.append("damaged recording: read up to the damage (" + "; ".join(
+            p for p in bag.problems if p.startswith("partial:")) + ")")
+
+    def topic_problems(topic):
+        return [p for p in bag.problems if p.startswith(topic)]
+
+    for topic, names, key, what in ((TOPIC_JOINT_STATES, JOINT_NAMES, "joint_states", "joint states"),
+                                    (TOPIC_POLICY_EXTRINSICS, EXTRINSICS_NAMES, "z_hat", "estimated extrinsics z_hat")):
+        if topic not in bag or len(bag[topic]) == 0:
+            extra = topic_problems(topic)
+            r.absent[key] = f"{path}: no {what} on {topic}" + (f" ({'; '.join(extra)})" if extra else "")
+            problems.append(r.absent[key])
+            continue
         try:
-            r.t, r.q, r.qdot = _joint_arrays(js, JOINT_NAMES, f"{path} {TOPIC_JOINT_STATES}", r.notes)
+            t, pos, vel = _joint_arrays(bag.joints(topic), names, f"{path} {topic}", r.notes, topic_problems(topic))
         except InputError as e:
-            problems.append(str(e))
-    ex = msgs[TOPIC_POLICY_EXTRINSICS]
-    if not ex:
-        problems.append(f"{path}: no estimated extrinsics z_hat on {TOPIC_POLICY_EXTRINSICS}")
-    else:
-        try:
-            r.t_z, r.z_hat, _ = _joint_arrays(ex, EXTRINSICS_NAMES, f"{path} {TOPIC_POLICY_EXTRINSICS}", r.notes)
-        except InputError as e:
-            problems.append(str(e))
-    poses = msgs[TOPIC_OBJECT_POSE]
-    if poses:
-        tp = np.array([ts for ts, _ in poses])
-        xyz = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in poses])
-        r.success, r.distance = outcome_from_positions(tp, xyz, outcome.axis, outcome.horizon_s, outcome.threshold_m)
+            r.absent[key] = str(e)
+            problems.append(r.absent[key])
+            continue
+        if topic == TOPIC_JOINT_STATES:
+            r.t, r.q, r.qdot = t, pos, vel
+        else:
+            r.t_z, r.z_hat = t, pos
+    have_pose = TOPIC_OBJECT_POSE in bag and len(bag[TOPIC_OBJECT_POSE]) > 0
+    if have_pose:
+        ps = bag.pose()
+        r.success, r.distance = outcome_from_positions(_times(ps), ps.position, outcome.axis,
+                                                       outcome.horizon_s, outcome.threshold_m)
     if entry.success is not None:
         r.success = entry.success
-    elif not poses:
+    elif not have_pose:
         problems.append(f"{path}: no {TOPIC_OBJECT_POSE} and no 'success' in the manifest: outcome unknown")
     return r, problems

@@ -8,11 +8,11 @@ analyses (:mod:`.latent`, :mod:`.gait`) only ever see arrays.
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Sequence
+from typing import Optional
 
 import numpy as np
 
-from tactile_iht.constants import EXTRINSICS_DIM, EXTRINSICS_NAMES, JOINT_NAMES, NUM_JOINTS
+from tactile_iht.constants import EXTRINSICS_DIM, EXTRINSICS_NAMES, NUM_JOINTS
 
 
 class InputError(ValueError):
@@ -53,7 +53,9 @@ class Rollout:
     distance: Optional[float] = None
     """Maximum object translation along the task axis, m (``None``: no object pose)."""
     notes: list = dataclasses.field(default_factory=list)
-    """Non-fatal remarks from loading (e.g. the joint order changed within the recording)."""
+    """Non-fatal remarks from loading (e.g. messages dropped for repeated stamps)."""
+    absent: dict = dataclasses.field(default_factory=dict)
+    """Why an array is ``None``, from the loader: {"joint_states" | "z_hat": reason}."""
 
     @property
     def group(self) -> tuple:
@@ -61,29 +63,11 @@ class Rollout:
         return (self.policy, self.object, float(self.tilt))
 
 
-def reorder_joints(values: np.ndarray, names: Sequence[str], what: str) -> np.ndarray:
-    """Reorder the last axis of ``values`` from the order of ``names`` to CAN order.
-
-    Raises :class:`InputError` naming the missing, unknown or duplicated joints: joint names are
-    the contract, an index is never trusted.
-    """
-    names = list(names)
-    if len(names) != len(set(names)):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise InputError(f"{what}: duplicated joint names {dup}")
-    missing = [n for n in JOINT_NAMES if n not in names]
-    if missing:
-        extra = [n for n in names if n not in JOINT_NAMES]
-        raise InputError(f"{what}: missing joints {missing}" + (f" (got unknown {extra})" if extra else "")
-                         + f"; expected the 16 names {JOINT_NAMES[0]}..{JOINT_NAMES[-1]}")
-    index = [names.index(n) for n in JOINT_NAMES]
-    return np.asarray(values)[..., index]
-
-
 def check_joint_states(r: Rollout) -> None:
     """Raise :class:`InputError` unless ``r`` has usable joint states (t, q and optional qdot)."""
     if r.t is None or r.q is None:
-        raise InputError(f"{r.name}: no joint states (needs t and q, (T, {NUM_JOINTS}) rad)")
+        raise InputError(r.absent.get("joint_states")
+                         or f"{r.name}: no joint states (needs t and q, (T, {NUM_JOINTS}) rad)")
     t = np.asarray(r.t, dtype=np.float64)
     q = np.asarray(r.q, dtype=np.float64)
     if t.ndim != 1 or q.shape != (t.shape[0], NUM_JOINTS):
@@ -102,7 +86,7 @@ def check_joint_states(r: Rollout) -> None:
 def check_extrinsics(r: Rollout) -> None:
     """Raise :class:`InputError` unless ``r`` has usable z_hat ((Tz, 8), finite, Tz >= 2)."""
     if r.z_hat is None or len(r.z_hat) == 0:
-        raise InputError(f"{r.name}: no estimated extrinsics z_hat "
+        raise InputError(r.absent.get("z_hat") or f"{r.name}: no estimated extrinsics z_hat "
                          f"({EXTRINSICS_DIM} values {EXTRINSICS_NAMES[0]}..{EXTRINSICS_NAMES[-1]})")
     z = np.asarray(r.z_hat, dtype=np.float64)
     if z.ndim != 2 or z.shape[1] != EXTRINSICS_DIM:

@@ -11,7 +11,7 @@ def _fmt(v, digits: int) -> str:
     if isinstance(v, float):
         if math.isnan(v):
             return "n/a"
-        return f"{v:.{digits}g}" if abs(v) < 1e-3 and v != 0 else f"{v:.{digits}f}"
+        return f"{v:.{digits}g}"
     return str(v)
 
 
@@ -26,7 +26,8 @@ def write_csv(rows: Sequence[dict], path: Path) -> None:
 
 
 def markdown(rows: Sequence[dict], digits: int = 4, headers: dict | None = None) -> str:
-    """A GitHub-flavoured Markdown table; ``headers`` renames columns (e.g. to add units)."""
+    """A GitHub-flavoured Markdown table, floats to ``digits`` significant digits (the CSV keeps
+    them all); ``headers`` renames columns (e.g. to add units)."""
     if not rows:
         return "(no rows)\n"
     keys = list(dict.fromkeys(k for r in rows for k in r))
