@@ -45,8 +45,14 @@ class AllegroNode(LifecycleNode):
         return PythonCanTransport(c.can_interface, c.can_channel, c.can_bitrate, **kw)
 
     def _log(self, level: str, msg: str) -> None:
+        # one call site per severity: rclpy refuses a call site whose severity changes
         lg = self.get_logger()
-        {"info": lg.info, "warn": lambda m: lg.warning(m, throttle_duration_sec=2.0), "error": lg.error}[level](msg)
+        if level == "error":
+            lg.error(msg, throttle_duration_sec=2.0)
+        elif level == "warn":
+            lg.warning(msg, throttle_duration_sec=2.0)
+        else:
+            lg.info(msg)
 
     # --- lifecycle -------------------------------------------------------------------------
     def _lifecycle_state(self) -> str:
@@ -109,7 +115,13 @@ class AllegroNode(LifecycleNode):
             self.get_logger().warning(f"rejected joint command: {e}", throttle_duration_sec=1.0)
 
     def _publish_state(self, s: HandState) -> None:
-        self.state_pub.publish(joint_state_msg(stamp_from_seconds(s.stamp), s.position, s.velocity, s.effort))
+        if not self.context.ok():      # shutting down (SIGINT/SIGTERM): close() follows, nothing to publish
+            return
+        try:
+            self.state_pub.publish(joint_state_msg(stamp_from_seconds(s.stamp), s.position, s.velocity, s.effort))
+        except Exception:
+            if self.context.ok():
+                raise
 
     def _diagnostics(self) -> None:
         s = self.hand.stats()

@@ -33,9 +33,14 @@ class ReskinNode(Node):
         self.get_logger().info(f"reading {self.cfg.format} frames of {self.cfg.num_chips} chips from {self.cfg.port}")
 
     def _log(self, level: str, msg: str) -> None:
+        # one call site per severity: rclpy refuses a call site whose severity changes
         lg = self.get_logger()
-        {"info": lg.info, "warn": lambda m: lg.warning(m, throttle_duration_sec=5.0),
-         "error": lambda m: lg.error(m, throttle_duration_sec=5.0)}[level](msg)
+        if level == "error":
+            lg.error(msg, throttle_duration_sec=5.0)
+        elif level == "warn":
+            lg.warning(msg, throttle_duration_sec=5.0)
+        else:
+            lg.info(msg)
 
     def _publish(self, r: ReskinReading) -> None:
         n = self.cfg.num_chips

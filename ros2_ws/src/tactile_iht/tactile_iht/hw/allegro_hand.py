@@ -179,6 +179,7 @@ class AllegroHand:
             "rx", "positions", "full_sets", "error_frames", "send_errors", "foreign_frames", "rejected_commands",
             "clamped_commands", "temperature_glitches", "overruns", "ticks", "torque_frames")}
         self.periods: deque[float] = deque(maxlen=3000)
+        self.feedback_gaps: deque[float] = deque(maxlen=3000)
         self._error_times: deque[float] = deque(maxlen=1000)
         self._send_fail_run = 0
         atexit.register(self.close)
@@ -415,6 +416,8 @@ class AllegroHand:
                 v = (q - self._full_q_prev) / (t - self._full_t_prev)
                 a = self.cfg.velocity_alpha
                 self.qd = a * v + (1 - a) * self.qd
+            if self.last_full_set:
+                self.feedback_gaps.append(t - self.last_full_set)
             self._full_q_prev, self._full_t_prev = q, t
             self.last_full_set = t
 
@@ -509,6 +512,9 @@ class AllegroHand:
             err = np.abs(per - dt) * 1e3
             out.update(rate_hz=1.0 / per.mean(), period_err_p50_ms=float(np.percentile(err, 50)),
                        period_err_p99_ms=float(np.percentile(err, 99)), period_err_max_ms=float(err.max()))
+        gaps = np.asarray(self.feedback_gaps)
+        if gaps.size > 10:
+            out.update(feedback_gap_p99_ms=float(1e3 * np.percentile(gaps, 99)), feedback_gap_max_ms=float(1e3 * gaps.max()))
         if self.hand_info is not None:
             h = self.hand_info
             out.update(hw_version=f"0x{h.hardware_version:04X}", fw_version=f"0x{h.firmware_version:04X}",

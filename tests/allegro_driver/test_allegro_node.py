@@ -1,0 +1,47 @@
+"""allegro_node end to end against the Allegro emulator in separate processes, over python-can
+udp_multicast inside a private network namespace (unshare -n): bring-up without a lifecycle
+manager, PD tracking of by-name targets, bad commands rejected, command staleness, and the
+SIGTERM shutdown sequence zero torque -> System OFF -> period 0 seen on the wire.
+
+feedback_timeout_s is relaxed to 50 ms here: with the emulator, the node and this test sharing two
+cores, position-frame gaps above the 10 ms default happen (the benchmark measures them)."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = pytest.mark.slow
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def netns_ok() -> bool:
+    return shutil.which("unshare") is not None and subprocess.run(["unshare", "-n", "true"]).returncode == 0
+
+
+@pytest.mark.skipif(not netns_ok(), reason="needs unshare -n (root) for cross-process virtual CAN")
+def test_allegro_node_against_emulator(tmp_path):
+    from ament_index_python.packages import get_package_prefix
+    exe = os.path.join(get_package_prefix("allegro_driver"), "lib", "allegro_driver", "allegro_node")
+    script = (f"ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; "
+              f"exec {sys.executable} {HERE}/allegro_graph_check.py {tmp_path} 43120 {exe}")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    p = subprocess.run(["unshare", "-n", "bash", "-c", script], env=env, capture_output=True, text=True, timeout=90)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert p.returncode == 0 and lines, p.stdout[-3000:] + p.stderr[-3000:]
+    r = json.loads(lines[-1][7:])
+    assert "error" not in r, r
+    assert r["first_state_s"] < 8.0
+    assert r["state_rate_hz"] == pytest.approx(300.0, rel=0.05), r
+    assert r["tracking_err_max"] < 0.05 and r["effort_max"] > 0, r
+    assert r["err_after_bad"] < 0.05, r
+    assert int(r["diag_last"]["rejected_commands"]) == 3, r["diag_last"]
+    assert r["stale_seen"] and r["err_when_stale"] < 0.05, r["diag_last"]   # hold: still at the last target
+    assert r["node_rc"] == 0 and "Traceback" not in r["node_out"], r["node_out"]
+    tail = r["emu_tail"]
+    names = [e[0] for e in tail]
+    i_off = len(names) - 1 - names[::-1].index("system_off")
+    assert tail[i_off - 1] == ["torque", True], tail            # zero torque right before System OFF
+    assert ["period", [0, 0, 0]] in tail[i_off + 1:], tail       # then period 0
