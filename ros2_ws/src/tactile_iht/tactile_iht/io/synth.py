@@ -83,8 +83,13 @@ def clock_cdr(ns: int) -> bytes:
     return _ser(T.typestore().types[T.CLOCK](clock=_time(ns)), T.CLOCK)
 
 
-def object_motion(t: np.ndarray, speed_m_s: float = 0.01, start=(0.0, 0.0, 0.05)) -> np.ndarray:
-    """The scripted motion used by the tests: constant speed along world +y. t (N,) s -> (N, 3) m."""
+# The scene's resting orientation of a cylinder: its axis (local z) along world +y.
+LYING_XYZW = (-float(np.sqrt(0.5)), 0.0, 0.0, float(np.sqrt(0.5)))
+
+
+def object_motion(t: np.ndarray, speed_m_s: float = 0.01, start=(-0.0223, 0.0, 0.045)) -> np.ndarray:
+    """The scripted motion used by the tests: constant speed along world +y from a start resting on
+    the pad (pad centre x, cylinder-radius height). t (N,) s -> (N, 3) m."""
     p = np.tile(np.asarray(start, dtype=np.float64), (len(t), 1))
     p[:, 1] += speed_m_s * np.asarray(t)
     return p
@@ -127,7 +132,7 @@ def write_synthetic_bag(path: str | os.PathLike, duration_s: float = 4.0, speed_
                 s[:, 2] = s[:, 2] > 0
                 data = tactile_cloud_cdr(stamp, s)
             elif topic == C.TOPIC_OBJECT_POSE:
-                data = pose_cdr(stamp, object_motion(np.array([t]), speed_m_s)[0])
+                data = pose_cdr(stamp, object_motion(np.array([t]), speed_m_s)[0], LYING_XYZW)
             else:
                 data = diagnostics_cdr(stamp, [("synthetic", 0, "ok", {"rate_hz": "300.0"})])
             w.write(topic, data, stamp + 1_000_000)
