@@ -86,14 +86,17 @@ def main(argv=None) -> int:
     ap.add_argument("--counts", default="", help="write {topic: published count} JSON here")
     ap.add_argument("--wait-subscribers", type=float, default=30.0,
                     help="wait up to this long (s) for a subscriber on every topic before publishing")
+    ap.add_argument("--wait-topics", nargs="*", default=None,
+                    help="the topics whose subscriber to wait for (default: all)")
     args = ap.parse_args(argv)
     rclpy.init()
     node = rclpy.create_node("recorder_publisher")
     pubs = {topic: node.create_publisher(typ, topic, qos) for topic, (typ, qos, _) in TOPICS.items()}
     deadline = time.monotonic() + args.wait_subscribers
-    while any(p.get_subscription_count() == 0 for p in pubs.values()):
+    waited = {t: p for t, p in pubs.items() if args.wait_topics is None or t in args.wait_topics}
+    while any(p.get_subscription_count() == 0 for p in waited.values()):
         if time.monotonic() > deadline:
-            missing = [t for t, p in pubs.items() if p.get_subscription_count() == 0]
+            missing = [t for t, p in waited.items() if p.get_subscription_count() == 0]
             print(f"[recorder_publisher] no subscriber on {missing} after {args.wait_subscribers} s", flush=True)
             break
         rclpy.spin_once(node, timeout_sec=0.05)

@@ -7,7 +7,8 @@ starts a local server (127.0.0.1, memory-limited) with a web viewer.
     viewer_node --bag runs/bag_01 [--rrd out.rrd]  # replay a bag, no ROS graph needed
 
 Subscriptions are best effort (they match reliable and best-effort publishers; a viewer may
-skip a message, the recorder may not).
+skip a message, the recorder may not), with a deep queue so that a busy moment (a 3D update)
+does not drop the 300 Hz joint states.
 """
 from __future__ import annotations
 
@@ -17,10 +18,11 @@ from dataclasses import dataclass
 
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import (SENSOR_QOS, JointOrderError, cloud_fields, declare_config, joint_vector,
+from tactile_iht.rosutil import (JointOrderError, cloud_fields, declare_config, joint_vector,
                                  run_node, seconds_from_stamp)
 
 
@@ -55,6 +57,9 @@ class ViewerConfig:
             raise ValueError(f"hand_hz must be > 0, got {self.hand_hz}")
 
 
+VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
 class ViewerNode(Node):
     def __init__(self) -> None:
         super().__init__("viewer_node")
@@ -70,12 +75,12 @@ class ViewerNode(Node):
                                scene=SceneConfig(object=self.cfg.scene_object))
         self._last_hand = -1e18
         self._warned: set[str] = set()
-        self.create_subscription(JointState, C.TOPIC_JOINT_STATES, self._on_joints, SENSOR_QOS)
-        self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, SENSOR_QOS)
-        self.create_subscription(JointState, C.TOPIC_POLICY_ACTION, self._on_action, SENSOR_QOS)
-        self.create_subscription(JointState, C.TOPIC_POLICY_EXTRINSICS, self._on_extrinsics, SENSOR_QOS)
-        self.create_subscription(PoseStamped, C.TOPIC_OBJECT_POSE, self._on_pose, SENSOR_QOS)
-        self.create_subscription(PointCloud2, self.cfg.tactile_topic, self._on_tactile, SENSOR_QOS)
+        self.create_subscription(JointState, C.TOPIC_JOINT_STATES, self._on_joints, VIEW_QOS)
+        self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, VIEW_QOS)
+        self.create_subscription(JointState, C.TOPIC_POLICY_ACTION, self._on_action, VIEW_QOS)
+        self.create_subscription(JointState, C.TOPIC_POLICY_EXTRINSICS, self._on_extrinsics, VIEW_QOS)
+        self.create_subscription(PoseStamped, C.TOPIC_OBJECT_POSE, self._on_pose, VIEW_QOS)
+        self.create_subscription(PointCloud2, self.cfg.tactile_topic, self._on_tactile, VIEW_QOS)
         self.get_logger().info(f"viewing the graph" + (f"; writing {self.cfg.rrd_path}" if self.cfg.rrd_path else ""))
 
     def _warn_once(self, key: str, text: str) -> None:
