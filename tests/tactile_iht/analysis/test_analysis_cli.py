@@ -10,6 +10,7 @@ import pytest
 import yaml
 from conftest import SPREAD_PER_SCALE, make_rollout
 
+from tactile_iht.analysis import InputError, load_rollout_npz, save_rollout
 from tactile_iht.analysis.cli import main
 from tactile_iht.analysis.loader import ManifestEntry, load_manifest, load_rollout
 from tactile_iht.constants import JOINT_NAMES
@@ -139,3 +140,21 @@ def test_bad_manifests(tmp_path, capsys):
     m.write_text(yaml.safe_dump(["missing_bag"]))
     assert main(["--manifest", str(m), "--out", str(tmp_path / "o")]) == 2
     assert "missing_bag" in capsys.readouterr().out
+
+
+def test_simulated_rollouts_as_npz(tmp_path):
+    r = make_rollout("sim", "S3-Axis", scale=0.5, seed=3, obj="hammer", tilt=15.0)
+    r.distance = 0.031
+    save_rollout(r, tmp_path / "sim_0.npz")
+    back = load_rollout_npz(tmp_path / "sim_0.npz")
+    for k in ("t", "q", "qdot", "z_hat", "t_z"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(r, k))
+    assert (back.policy, back.object, back.tilt, back.success, back.distance) == ("S3-Axis", "hammer", 15.0, True, 0.031)
+    # Through a manifest, whose labels win.
+    (tmp_path / "m.csv").write_text("path,policy,object,tilt,success\nsim_0.npz,S3-sim,,,false\n")
+    (e,) = load_manifest(tmp_path / "m.csv")
+    got, problems = load_rollout(e)
+    assert (got.policy, got.object, got.success, problems) == ("S3-sim", "hammer", False, [])
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="junk.npz: not a rollout .npz"):
+        load_rollout(ManifestEntry(tmp_path / "junk.npz"))

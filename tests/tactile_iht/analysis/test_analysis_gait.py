@@ -113,3 +113,16 @@ def test_missing_or_malformed_joint_states():
 def test_bad_config():
     with pytest.raises(ValueError, match="direction must be 'down' or 'up'"):
         GaitConfig(direction="left")
+
+
+def test_velocity_noise_makes_no_spurious_crossings():
+    # Encoder-like noise on the recorded velocity (sigma 0.05 rad/s at 300 Hz) flickers through
+    # zero near peaks and troughs; the arming level keeps one crossing per cycle and the spread stays at
+    # the periodic gait's (a shift dt of the crossing moves q by ~A w^2 dt^2 / 2, second order).
+    r = make_rollout(scale=0.0)
+    r.qdot = r.qdot + np.random.default_rng(0).normal(0.0, 0.05, r.qdot.shape)
+    j = 3
+    assert len(section_crossings(r.t, r.q[:, j], r.qdot[:, j], "down", arm=0.0)[0]) > 12
+    s = rollout_sections(r)
+    assert np.all(s.counts == 10)
+    assert np.all(s.std < 2e-4)

@@ -8,6 +8,9 @@ A recording is a rosbag2 directory (MCAP storage, as the project's recorder writ
 with different joint orders give the same CAN-order arrays. Message times are the header stamps
 (sim time in simulation), falling back to the bag's receive time when a stamp is zero.
 
+A manifest entry may also be an ``.npz`` written by :func:`.rollout.save_rollout` (the simulation
+evaluation's rollouts, no ROS involved).
+
 Manifest (YAML or CSV), one entry per recording; relative paths are relative to the manifest::
 
     rollouts:                       # or a bare list
@@ -30,7 +33,7 @@ import yaml
 from tactile_iht.constants import (EXTRINSICS_NAMES, JOINT_NAMES, TOPIC_JOINT_STATES, TOPIC_OBJECT_POSE,
                                    TOPIC_POLICY_EXTRINSICS)
 
-from .rollout import InputError, Rollout, outcome_from_positions
+from .rollout import InputError, Rollout, load_rollout_npz, outcome_from_positions
 
 
 @dataclasses.dataclass
@@ -162,6 +165,8 @@ def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig())
     from tactile_iht.io import BagError, read_bag
 
     path = Path(entry.path)
+    if path.suffix == ".npz":
+        return _npz_rollout(entry)
     topics = (TOPIC_JOINT_STATES, TOPIC_POLICY_EXTRINSICS, TOPIC_OBJECT_POSE)
     try:
         bag = read_bag(path, topics=topics)
@@ -212,4 +217,14 @@ def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig())
         r.success = entry.success
     elif not have_pose:
         problems.append(f"{path}: no {TOPIC_OBJECT_POSE} and no 'success' in the manifest: outcome unknown")
+    return r, problems
+
+
+def _npz_rollout(entry: ManifestEntry) -> tuple[Rollout, list[str]]:
+    """A simulated rollout saved with :func:`.rollout.save_rollout`; manifest labels win."""
+    r = load_rollout_npz(entry.path)
+    for k in ("policy", "object", "tilt", "success"):
+        if getattr(entry, k) is not None:
+            setattr(r, k, getattr(entry, k))
+    problems = [] if r.success is not None else [f"{entry.path}: no outcome in the file or the manifest"]
     return r, problems

@@ -115,3 +115,35 @@ def outcome_from_positions(t: np.ndarray, pos: np.ndarray, axis=(0.0, 1.0, 0.0),
     keep = t - t[0] <= horizon_s
     d = float(np.max((pos[keep] - pos[0]) @ a))
     return d > threshold_m, d
+
+
+_ARRAYS = ("t", "q", "qdot", "z_hat", "t_z")
+
+
+def save_rollout(r: Rollout, path) -> None:
+    """Write ``r`` to an ``.npz`` (no pickles): the arrays that are not ``None`` plus the labels.
+
+    The simulation evaluation writes these so that the CLI's manifest can list simulated
+    rollouts next to robot recordings.
+    """
+    data = {k: np.asarray(getattr(r, k), dtype=np.float64) for k in _ARRAYS if getattr(r, k) is not None}
+    data.update(policy=np.str_(r.policy), object=np.str_(r.object), tilt=np.float64(r.tilt),
+                success=np.int8(-1 if r.success is None else int(r.success)),
+                distance=np.float64(np.nan if r.distance is None else r.distance))
+    np.savez_compressed(path, **data)
+
+
+def load_rollout_npz(path) -> Rollout:
+    """Read a rollout written by :func:`save_rollout` (labels may be overridden by the caller)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            d = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as e:
+        raise InputError(f"{path}: not a rollout .npz ({e})") from None
+    if "policy" not in d:
+        raise InputError(f"{path}: not a rollout .npz (no 'policy'; keys {sorted(d)})")
+    s = int(d.get("success", -1))
+    dist = float(d.get("distance", np.nan))
+    return Rollout(name=str(path), policy=str(d["policy"]), object=str(d.get("object", "")),
+                   tilt=float(d.get("tilt", 0.0)), success=None if s < 0 else bool(s),
+                   distance=None if np.isnan(dist) else dist, **{k: d.get(k) for k in _ARRAYS})
