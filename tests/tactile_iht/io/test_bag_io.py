@@ -220,3 +220,31 @@ def test_writer_refuses_bad_use(tmp_path):
             w.add_topic("/x", "nope_msgs/msg/X")
     with pytest.raises(RuntimeError, match="closed"):
         w.write("/nope", b"", 0)
+
+
+def test_fast_decoders_agree_with_rosbags():
+    from tactile_iht.io import cdr
+    ts = typestore()
+    msgs = [("sensor_msgs/msg/JointState", synth.joint_state_cdr(T0 + 7, np.arange(16.0), np.ones(16))),
+            ("sensor_msgs/msg/JointState", synth.joint_state_cdr(T0, np.arange(8.0), names=C.EXTRINSICS_NAMES)),
+            ("sensor_msgs/msg/JointState", synth.joint_state_cdr(T0, [], names=[])),
+            ("sensor_msgs/msg/JointState", synth.joint_state_cdr(T0, np.arange(16.0), np.ones(16))),
+            ("geometry_msgs/msg/PoseStamped", synth.pose_cdr(T0 + 3, (1.0, -2.0, 3.5), (0.1, 0.2, 0.3, 0.9))),
+            ("sensor_msgs/msg/PointCloud2", synth.raw_cloud_cdr(T0, np.ones((16, 3)) * 1e-5, np.arange(16.0)))]
+    for msgtype, data in msgs:
+        fast, ref = cdr.FAST[msgtype](data), ts.deserialize_cdr(data, msgtype)
+        assert (fast.header.stamp.sec, fast.header.stamp.nanosec, fast.header.frame_id) == \
+            (ref.header.stamp.sec, ref.header.stamp.nanosec, ref.header.frame_id)
+        if msgtype.endswith("JointState"):
+            assert list(fast.name) == list(ref.name)
+            for f in ("position", "velocity", "effort"):
+                np.testing.assert_array_equal(getattr(fast, f), getattr(ref, f))
+        elif msgtype.endswith("PoseStamped"):
+            assert (fast.pose.position.y, fast.pose.orientation.w) == (ref.pose.position.y, ref.pose.orientation.w)
+        else:
+            assert [(f.name, f.offset, f.datatype, f.count) for f in fast.fields] == \
+                [(f.name, f.offset, f.datatype, f.count) for f in ref.fields]
+            assert (fast.width, fast.point_step, fast.is_bigendian) == (ref.width, ref.point_step, ref.is_bigendian)
+            np.testing.assert_array_equal(fast.data, ref.data)
+    with pytest.raises(ValueError, match="not little-endian CDR"):
+        cdr.joint_state(b"\x00\x00\x00\x00" + b"\x00" * 40)

@@ -21,6 +21,7 @@ import yaml
 
 from .. import constants as C
 from . import types as T
+from .cdr import deserialize
 from .series import (DECODERS, CloudSeries, DiagnosticsSeries, JointSeries, PoseSeries, Series,
                      new_series)
 
@@ -222,7 +223,7 @@ def read_bag(path: str | os.PathLike, topics: Sequence[str] | None = None, requi
                         continue
                     s = series[topic]
                     try:
-                        msg = store.deserialize_cdr(bytes(rec.data), msgtype)
+                        msg = deserialize(bytes(rec.data), msgtype)
                     except Exception as e:  # noqa: BLE001 - a bad payload skips one message
                         s._skip(f"CDR decode failed ({type(e).__name__}: {e})")
                         continue
