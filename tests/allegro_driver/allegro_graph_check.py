@@ -20,10 +20,10 @@ from tactile_iht.rosutil import COMMAND_QOS, SENSOR_QOS, joint_vector
 def main(work: str, port: int, node_exe: str) -> None:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     emu_log = os.path.join(work, "emu.json")
-    emu = subprocess.Popen([sys.executable, "-m", "tactile_iht.hw.allegro_emulator", "--interface", "udp_multicast",
+    emu = _popen([sys.executable, "-m", "tactile_iht.hw.allegro_emulator", "--interface", "udp_multicast",
                             "--port", str(port), "--log", emu_log], env=env,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    node_p = subprocess.Popen([node_exe, "--ros-args", "-p", "can_interface:=udp_multicast",
+    node_p = _popen([node_exe, "--ros-args", "-p", "can_interface:=udp_multicast",
                                "-p", "can_channel:=239.74.163.2", "-p", f"can_udp_port:={port}",
                                "-p", "retry_s:=0.5", "-p", "feedback_timeout_s:=0.05"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rclpy.init()
@@ -99,5 +99,20 @@ def main(work: str, port: int, node_exe: str) -> None:
     print("RESULT " + json.dumps(out), flush=True)
 
 
+_CHILDREN: list = []
+
+
+def _popen(*args, **kw):
+    p = subprocess.Popen(*args, **kw)
+    _CHILDREN.append(p)
+    return p
+
+
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]), sys.argv[3])
+    try:
+        main(sys.argv[1], int(sys.argv[2]), sys.argv[3])
+    finally:          # never leave the emulator or the node behind, whatever failed above
+        for child in _CHILDREN:
+            if child.poll() is None:
+                child.kill()
+                child.wait(timeout=5)

@@ -10,6 +10,7 @@ ever sent before configure succeeded. Every exit path sends zero torque -> Syste
 """
 from __future__ import annotations
 
+import gc
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -18,7 +19,8 @@ from rclpy.lifecycle import State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 
 from tactile_iht import constants as C
-from tactile_iht.hw.allegro_hand import AllegroConfig, AllegroHand, CommandError, ConfigureError, HandState
+from tactile_iht.hw.allegro_hand import (AllegroConfig, AllegroHand, CommandError, ConfigureError, HandState,
+                                         apply_realtime)
 from tactile_iht.hw.can_transport import PythonCanTransport
 from tactile_iht.rosutil import (COMMAND_QOS, SENSOR_QOS, JointOrderError, declare_config, joint_state_msg,
                                  joint_vector, run_node, stamp_from_seconds)
@@ -29,12 +31,19 @@ class AllegroNode(LifecycleNode):
         super().__init__("allegro_node")
         self.cfg = declare_config(self, AllegroConfig)
         sys.setswitchinterval(self.cfg.gil_switch_interval_s)
+        rt_error = apply_realtime(self.cfg.realtime_priority, self.cfg.cpu)   # before any thread starts
+        if rt_error:
+            self.get_logger().warning(rt_error)
         self.hand = AllegroHand(self.cfg, self._transport, on_state=self._publish_state, log=self._log)
         self.state_pub = self.create_publisher(JointState, C.TOPIC_JOINT_STATES, SENSOR_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, 10)
         self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
         self.create_timer(self.cfg.diagnostics_period_s, self._diagnostics)
         self._last_cfg_error = ""
+        # Everything allocated so far (rclpy, numpy, mujoco-free imports) leaves the collector's
+        # view before any driver thread runs, so a full collection cannot stall the PD thread.
+        gc.collect()
+        gc.freeze()
         if self.cfg.auto_configure:
             self._auto = self.create_timer(self.cfg.retry_s, self._auto_bringup)
             self._first = self.create_timer(0.05, self._first_bringup)

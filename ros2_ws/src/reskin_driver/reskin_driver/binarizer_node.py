@@ -14,6 +14,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from tactile_iht import constants as C
+from tactile_iht.hw.allegro_hand import apply_realtime
 from tactile_iht.rosutil import SENSOR_QOS, cloud_fields, declare_config, run_node, tactile_cloud
 from tactile_iht.tactile.binarizer import Binarizer, BinarizerConfig
 
@@ -28,6 +29,8 @@ class BinarizerNodeConfig:
     """A gap between input stamps longer than this (sensor reconnect) restarts the buffers."""
     diagnostics_period_s: float = 1.0
     """Diagnostics publication period, s."""
+    realtime_priority: int = 0
+    """SCHED_FIFO priority (1-99) of the node; 0 = normal scheduling."""
 
 
 class BinarizerNode(Node):
@@ -35,6 +38,9 @@ class BinarizerNode(Node):
         super().__init__("binarizer_node")
         self.cfg = declare_config(self, BinarizerNodeConfig)
         self.bin = Binarizer(self.cfg.binarizer)
+        rt_error = apply_realtime(self.cfg.realtime_priority, -1)
+        if rt_error:
+            self.get_logger().warning(rt_error)
         self.pub = self.create_publisher(PointCloud2, C.TOPIC_RESKIN_TACTILE, SENSOR_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, 10)
         self.create_subscription(PointCloud2, C.TOPIC_RESKIN_RAW, self._on_raw, SENSOR_QOS)

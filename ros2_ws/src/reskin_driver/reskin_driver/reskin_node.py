@@ -14,6 +14,7 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
+from tactile_iht.hw.allegro_hand import apply_realtime
 from tactile_iht.hw.reskin_device import ReskinConfig, ReskinDevice, ReskinReading
 from tactile_iht.rosutil import SENSOR_QOS, declare_config, raw_cloud, run_node, stamp_from_seconds
 
@@ -22,6 +23,9 @@ class ReskinNode(Node):
     def __init__(self) -> None:
         super().__init__("reskin_node")
         self.cfg = declare_config(self, ReskinConfig)
+        rt_error = apply_realtime(self.cfg.realtime_priority, -1)     # before the reader thread starts
+        if rt_error:
+            self.get_logger().warning(rt_error)
         if self.cfg.num_chips > C.NUM_TAXELS:
             raise ValueError(f"num_chips={self.cfg.num_chips}: the pad has only {C.NUM_TAXELS} taxel positions")
         self.pub = self.create_publisher(PointCloud2, C.TOPIC_RESKIN_RAW, SENSOR_QOS)

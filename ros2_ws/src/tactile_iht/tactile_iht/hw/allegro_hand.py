@@ -20,6 +20,7 @@ transmitter, bursts of error frames, repeated transmit failures (bus-off / ENOBU
 from __future__ import annotations
 
 import atexit
+import os
 import threading
 import time
 from collections import deque
@@ -90,6 +91,10 @@ class AllegroConfig:
     """This many consecutive transmit failures -> fault (bus-off, ENOBUFS)."""
     spin_margin_s: float = 0.0003
     """The loop sleeps until this long before its deadline, then spins (period jitter vs CPU)."""
+    realtime_priority: int = 0
+    """SCHED_FIFO priority (1-99) of the whole node (see apply_realtime); 0 = normal scheduling."""
+    cpu: int = -1
+    """Pin the node's threads to this CPU; -1 = no pinning."""
     auto_configure: bool = True
     """allegro_node: configure at start (and retry every retry_s) without a lifecycle manager."""
     auto_activate: bool = True
@@ -134,8 +139,28 @@ class AllegroConfig:
             raise ValueError(f"feedback_timeout_s ({self.feedback_timeout_s}) must exceed 1.5 x position_period_ms")
         if not 0.0 < float(self.velocity_alpha) <= 1.0:
             raise ValueError(f"velocity_alpha must be in (0, 1], got {self.velocity_alpha}")
+        if not 0 <= int(self.realtime_priority) <= 99:
+            raise ValueError(f"realtime_priority must be 0..99, got {self.realtime_priority}")
+        if int(self.cpu) >= (os.cpu_count() or 1) or int(self.cpu) < -1:
+            raise ValueError(f"cpu must be -1 or a CPU index below {os.cpu_count()}, got {self.cpu}")
         if not 0 < self.temperature_limit_c < self.temperature_plausible_c:
             raise ValueError("temperature_limit_c must be > 0 and below temperature_plausible_c")
+
+
+def apply_realtime(priority: int, cpu: int) -> str:
+    """CPU pinning and SCHED_FIFO for the calling thread (Linux: pid 0 = this thread); threads it
+    creates afterwards inherit both. The node calls it from its main thread before any thread
+    starts, so the executor, the CAN receive thread and the PD thread share the policy: raising the
+    PD thread alone is not enough in Python, because a normal-priority thread holding the GIL and
+    preempted by other load stalls it (priority inversion through the GIL). Returns "" or why not."""
+    try:
+        if cpu >= 0:
+            os.sched_setaffinity(0, {int(cpu)})
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, AttributeError) as e:
+        return f"realtime_priority={priority}/cpu={cpu} not applied ({e}); running with normal scheduling"
+    return ""
 
 
 class ConfigureError(RuntimeError):
@@ -169,6 +194,8 @@ class AllegroHand:
         self._log = log or (lambda level, msg: None)
         self.state = self.UNCONFIGURED
         self.fault_reason = ""
+        self.fault_after_s = 0.0
+        self.configured_at = time.monotonic()
         self.bus: CanTransport | None = None
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -239,6 +266,7 @@ class AllegroHand:
             raise
         with self._lock:
             self.state = self.INACTIVE
+            self.configured_at = time.monotonic()
         self._spawn(self._control_loop, "allegro_pd")
         self._log("info", f"configured: hand info {self.hand_info}, serial {self.serial!r}")
 
@@ -300,6 +328,7 @@ class AllegroHand:
             if self.state in (self.FAULT, self.CLOSED, self.UNCONFIGURED) and self.fault_reason:
                 return
             self.fault_reason = reason
+            self.fault_after_s = time.monotonic() - self.configured_at
             if self.state in (self.INACTIVE, self.ACTIVE):
                 self.state = self.FAULT
             if self.bus is not None:
@@ -329,9 +358,15 @@ class AllegroHand:
         self._threads.append(t)
         t.start()
 
+    def _realtime(self) -> None:
+        err = apply_realtime(self.cfg.realtime_priority, self.cfg.cpu)
+        if err:
+            self._log("warn", err)
+
     def _guard(self, fn):
         def run():
             try:
+                self._realtime()
                 fn()
             except Exception as e:  # any bug in a thread must still end in the safe state
                 self.fault(f"exception in {threading.current_thread().name}: {e!r}")
@@ -506,7 +541,8 @@ class AllegroHand:
         temperatures, hand info."""
         per = np.asarray(self.periods)
         dt = 1.0 / self.cfg.pd_hz
-        out = {"state": self.state, "fault": self.fault_reason, "command_stale": self.command_stale,
+        out = {"state": self.state, "fault": self.fault_reason, "fault_after_configure_s": self.fault_after_s,
+               "command_stale": self.command_stale,
                **self.counters}
         if per.size > 10:
             err = np.abs(per - dt) * 1e3

@@ -63,6 +63,8 @@ class ReskinConfig:
     """Frame validation: highest plausible temperature, deg C."""
     diagnostics_period_s: float = 1.0
     """Diagnostics publication period, s."""
+    realtime_priority: int = 0
+    """reskin_node: SCHED_FIFO priority (1-99) of the whole node; 0 = normal scheduling."""
 
     def __post_init__(self) -> None:
         if not self.port:

@@ -88,44 +88,58 @@ def pad_to_mag(field_pad: np.ndarray, perm, sign) -> np.ndarray:
     return out
 
 
+class _Window:
+    """Ring buffer of (k, n, 3) samples kept twice over (at i and i + k), so the last m <= k samples
+    are always one contiguous slice: a view, no copy, no fancy indexing."""
+
+    def __init__(self, k: int, n: int) -> None:
+        self.k = k
+        self.buf = np.zeros((2 * k, n, 3))
+        self.count = 0
+
+    def push(self, x: np.ndarray) -> None:
+        i = self.count % self.k
+        self.buf[i] = x
+        self.buf[i + self.k] = x
+        self.count += 1
+
+    def last(self, m: int, skip: int = 0) -> np.ndarray:
+        """The m samples before the `skip` most recent ones, oldest first: (m, n, 3) view."""
+        end = (self.count % self.k) + self.k - skip
+        return self.buf[end - m:end]
+
+
 class Binarizer:
     """Streaming two-buffer binarizer over (num_taxels, 3) samples. Not thread-safe."""
 
     def __init__(self, cfg: BinarizerConfig | None = None) -> None:
         self.cfg = cfg or BinarizerConfig()
         c = self.cfg
-        n = c.num_taxels
         self._thr = np.asarray(c.thresholds, dtype=np.float64)
+        self._perm = np.asarray(c.axis_perm)
+        self._sign = np.asarray(c.axis_sign, dtype=np.float64)
         self._len = c.history + c.current
-        keep = max(self._len, c.window)
-        # Ring buffers, index = sample count mod size.
-        self._raw = np.zeros((c.window, n, 3))
-        self._filt = np.zeros((keep, n, 3))
-        self._count = 0
+        self._raw = _Window(c.window, c.num_taxels)
+        self._filt = _Window(max(self._len, c.window), c.num_taxels)
 
     def reset(self) -> None:
         """Forget all history (e.g. after a sensor reconnect or re-zero)."""
-        self._count = 0
+        self._raw.count = self._filt.count = 0
 
     @property
     def ready(self) -> bool:
-        return self._count >= self._len
+        return self._filt.count >= self._len
 
     def filter_step(self, field_pad: np.ndarray) -> np.ndarray:
         """Push one pad-frame sample (n, 3) tesla through the smoother; returns f_j (n, 3)."""
         c = self.cfg
-        j = self._count
-        if j < c.window:
-            f = field_pad
+        if self._filt.count < c.window:
+            f = np.array(field_pad, dtype=np.float64)
         else:
-            # f_j = alpha * mean(f[j-w:j]) + (1 - alpha) * mean(B[j-w:j]); both rings hold
-            # exactly the last w values of B, and the last w of f are the w most recent slots.
-            kf = self._filt.shape[0]
-            idx = (np.arange(j - c.window, j)) % kf
-            f = c.alpha * self._filt[idx].mean(axis=0) + (1.0 - c.alpha) * self._raw.mean(axis=0)
-        self._raw[j % c.window] = field_pad
-        self._filt[j % self._filt.shape[0]] = f
-        self._count = j + 1
+            # f_j = alpha * mean(f[j-w:j]) + (1 - alpha) * mean(B[j-w:j]) (both before pushing j)
+            f = c.alpha * self._filt.last(c.window).mean(axis=0) + (1.0 - c.alpha) * self._raw.last(c.window).mean(axis=0)
+        self._raw.push(field_pad)
+        self._filt.push(f)
         return f
 
     def update(self, field_mag: np.ndarray) -> np.ndarray | None:
@@ -135,9 +149,9 @@ class Binarizer:
         b = np.asarray(field_mag, dtype=np.float64)
         if b.shape != (c.num_taxels, 3):
             raise ValueError(f"field sample must have shape ({c.num_taxels}, 3), got {b.shape}")
-        if not np.all(np.isfinite(b)):
+        if not np.isfinite(b).all():
             raise ValueError("field sample contains non-finite values")
-        self.filter_step(mag_to_pad(b, c.axis_perm, c.axis_sign))
+        self.filter_step(b[:, self._perm] * self._sign)
         if not self.ready:
             return None
         return self.decide(self.change())
@@ -145,14 +159,10 @@ class Binarizer:
     def change(self) -> np.ndarray:
         """d = mean(last `current` filtered) - mean(the `history` before them); (n, 3) tesla."""
         c = self.cfg
-        kf = self._filt.shape[0]
-        j = self._count
-        cur = self._filt[np.arange(j - c.current, j) % kf].mean(axis=0)
-        hist = self._filt[np.arange(j - self._len, j - c.current) % kf].mean(axis=0)
-        return cur - hist
+        return self._filt.last(c.current).mean(axis=0) - self._filt.last(c.history, skip=c.current).mean(axis=0)
 
     def decide(self, d: np.ndarray) -> np.ndarray:
-        out = np.where(d > self._thr, 1, np.where(d < -self._thr, -1, 0)).astype(np.int8)
+        out = (d > self._thr).astype(np.int8) - (d < -self._thr).astype(np.int8)
         out[:, 2] = np.abs(out[:, 2])
         return out
 
