@@ -12,7 +12,7 @@ from conftest import SPREAD_PER_SCALE, make_rollout
 
 from tactile_iht.analysis import InputError, load_rollout_npz, save_rollout
 from tactile_iht.analysis.cli import main
-from tactile_iht.analysis.loader import ManifestEntry, load_manifest, load_rollout
+from tactile_iht.analysis.loader import ManifestEntry, OutcomeConfig, load_manifest, load_rollout
 from tactile_iht.constants import JOINT_NAMES
 
 
@@ -74,6 +74,8 @@ def test_loader_reads_by_name_and_finds_outcome(recordings):
     assert r.success is True and r.distance == pytest.approx(0.05)
     r, _ = load_rollout(entries[4])
     assert r.success is False and r.distance == pytest.approx(0.0)
+    r, _ = load_rollout(entries[0], OutcomeConfig(threshold_m=0.06))   # moved 50 mm: below 60 mm
+    assert r.success is False and r.distance == pytest.approx(0.05)
     r, problems = load_rollout(entries[7])
     assert r.q is None and r.success is True
     assert "missing names ['joint_15.0']" in problems[0] and "joint_15" in problems[0]

@@ -106,6 +106,9 @@ def analyse(rollouts: Sequence[Rollout], out: Path, cfg: AnalysisConfig = Analys
             if p not in policies:
                 problems.append(f"gait: portrait policy {p!r} has no usable rollout (have {policies})")
         chosen = [p for p in chosen if p in policies]
+        if len(chosen) < 2:
+            problems.append(f"gait: the phase-portrait figure shows {len(chosen)} policy, not two "
+                            f"(policies with usable joint states: {policies})")
         # The paper compares tactile policies to Proprio-Only; without a choice, use that one.
         ref = cfg.reference_policy or next((p for p in policies if "proprio" in p.lower()), policies[0])
         unit = "rad"
@@ -174,19 +177,26 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, Path, Analys
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--manifest", required=True, type=Path, help="YAML or CSV: path, policy, object, tilt[, success]")
     p.add_argument("--out", required=True, type=Path, help="output directory (created)")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--n-boot", type=int, default=d.n_boot)
-    p.add_argument("--tsne-max-points", type=int, default=d.tsne_max_points)
-    p.add_argument("--perplexity", type=float, default=d.perplexity)
-    p.add_argument("--portrait-policies", nargs=2, metavar=("A", "B"), default=None)
-    p.add_argument("--reference-policy", default=None)
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of the bootstrap and t-SNE")
+    p.add_argument("--n-boot", type=int, default=d.n_boot, help="bootstrap resamples for the CIs")
+    p.add_argument("--tsne-max-points", type=int, default=d.tsne_max_points,
+                   help="z_hat samples in the t-SNE, in all (evenly spaced per rollout)")
+    p.add_argument("--perplexity", type=float, default=d.perplexity, help="t-SNE perplexity")
+    p.add_argument("--portrait-policies", nargs=2, metavar=("A", "B"), default=None,
+                   help="the two policies of the phase-portrait figure (default: first two in the manifest)")
+    p.add_argument("--reference-policy", default=None,
+                   help="policy the section spread is compared to (default: the one named *proprio*)")
     p.add_argument("--no-figures", action="store_true", help="numbers only: no PNGs, no t-SNE")
     p.add_argument("--direction", choices=("down", "up"), default=d.gait.direction,
                    help="section crossing direction of q_dot = 0")
-    p.add_argument("--velocity", choices=("auto", "recorded", "derivative"), default=d.gait.velocity)
+    p.add_argument("--velocity", choices=("auto", "recorded", "derivative"), default=d.gait.velocity,
+                   help="q_dot from JointState.velocity, from a smoothed dq/dt, or recorded when present")
     p.add_argument("--axis", nargs=3, type=float, default=list(d.outcome.axis),
                    help="translation direction of /object/pose for the outcome (world frame)")
     p.add_argument("--horizon", type=float, default=d.outcome.horizon_s, help="outcome horizon, s")
+    p.add_argument("--threshold-mm", type=float, default=1e3 * d.outcome.threshold_m,
+                   help="success if the object moved more than this along --axis, mm (paper: 0; raise it "
+                        "above the motion-capture noise)")
     a = p.parse_args(argv)
     if a.n_boot < 10:
         p.error(f"--n-boot must be >= 10, got {a.n_boot}")
@@ -195,7 +205,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, Path, Analys
                          portrait_policies=tuple(a.portrait_policies) if a.portrait_policies else None,
                          reference_policy=a.reference_policy, figures=not a.no_figures,
                          gait=GaitConfig(direction=a.direction, velocity=a.velocity),
-                         outcome=OutcomeConfig(axis=tuple(a.axis), horizon_s=a.horizon))
+                         outcome=OutcomeConfig(axis=tuple(a.axis), horizon_s=a.horizon,
+                                               threshold_m=1e-3 * a.threshold_mm))
     return a.manifest, a.out, cfg
 
 

@@ -31,30 +31,37 @@ def plot_tsne(y: np.ndarray, owner: np.ndarray, rollouts: Sequence[Rollout], pat
     y: (N, 2) t-SNE coordinates; owner: (N,) index into ``rollouts``.
     """
     plt = _pyplot()
+    from matplotlib.lines import Line2D
+
     policies = list(dict.fromkeys(r.policy for r in rollouts))
     groups = list(dict.fromkeys(_group_label(r) for r in rollouts))
     markers = "osD^vP*Xh<>"
     cmap = plt.get_cmap("tab10")
-    outcome_style = {True: ("success", "#2a9d3a"), False: ("failure", "#d62728"), None: ("unknown", "#8c8c8c")}
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), constrained_layout=True)
+    outcome = {True: ("success", "#2a9d3a"), False: ("failure", "#d62728"), None: ("unknown", "#8c8c8c")}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), constrained_layout=True)
     for panel, ax in enumerate(axes):
-        seen = set()
         for i, r in enumerate(rollouts):
             sel = owner == i
-            if not np.any(sel):
-                continue
-            if panel == 0:
-                label, color = r.policy, cmap(policies.index(r.policy) % 10)
-            else:
-                label, color = outcome_style[r.success]
-            marker = markers[groups.index(_group_label(r)) % len(markers)]
-            ax.scatter(y[sel, 0], y[sel, 1], s=6, color=color, marker=marker, alpha=0.6, linewidths=0,
-                       label=None if (label, marker) in seen else f"{label} · {_group_label(r)}")
-            seen.add((label, marker))
+            color = cmap(policies.index(r.policy) % 10) if panel == 0 else outcome[r.success][1]
+            ax.scatter(y[sel, 0], y[sel, 1], s=6, color=color, alpha=0.6, linewidths=0,
+                       marker=markers[groups.index(_group_label(r)) % len(markers)])
         ax.set_xlabel("t-SNE 1 (a.u.)")
         ax.set_ylabel("t-SNE 2 (a.u.)")
-        ax.set_title("$\\hat z_t$ coloured by policy" if panel == 0 else "$\\hat z_t$ coloured by outcome")
-        ax.legend(loc="best", markerscale=2.5, frameon=False, ncol=1 + len(seen) // 12)
+        if panel == 0:
+            ax.set_title("$\\hat z_t$ of all rollouts, coloured by policy")
+            names = [(p, cmap(k % 10)) for k, p in enumerate(policies)]
+        else:
+            ax.set_title("$\\hat z_t$ of all rollouts, coloured by outcome")
+            names = [outcome[k] for k in (True, False, None) if any(r.success is k for r in rollouts)]
+        colours = [Line2D([], [], ls="", marker="o", color=c, label=n) for n, c in names]
+        first = ax.legend(handles=colours, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False,
+                          title="policy" if panel == 0 else "outcome")
+        if len(groups) > 1:
+            ax.add_artist(first)
+            shapes = [Line2D([], [], ls="", marker=markers[k % len(markers)], color="0.4", label=g)
+                      for k, g in enumerate(groups)]
+            ax.legend(handles=shapes, loc="lower left", bbox_to_anchor=(1.0, 0.0), frameon=False,
+                      title="object, tilt")
     fig.savefig(path)
     plt.close(fig)
 
