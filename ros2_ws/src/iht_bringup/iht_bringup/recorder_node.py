@@ -4,6 +4,13 @@
 Each topic is subscribed once a publisher exists, with a QoS adapted to its publishers (best
 effort if any publisher is best effort, transient local only if all are) and a deep queue;
 messages arrive serialized (``raw=True``) and are written as they are, never deserialized.
+
+Why a drain timer: rclpy's executor costs several hundred microseconds of CPU per callback
+(it rebuilds its wait set each time), which at ~900 messages/s is most of a core on a busy
+machine. The subscriptions therefore belong to a helper node that is never spun; a timer of
+this node takes every waiting message from each of them (``drain_period_s``), so the executor
+wakes ~200 times a second instead of once per message. The receive time is the middleware's
+reception timestamp (system clock), or the node clock with use_sim_time.
 SIGINT / SIGTERM close the bag (summary + metadata.yaml); a SIGKILL leaves an MCAP readable up
 to its last chunk (chunks reach the file at least every ``flush_interval_s``).
 """
@@ -39,12 +46,16 @@ class RecorderConfig:
     """MCAP chunk compression: zstd, lz4 or none."""
     discovery_period_s: float = 0.5
     """How often to look for publishers of topics not yet subscribed, s."""
+    drain_period_s: float = 0.005
+    """How often the waiting messages are taken from the subscriptions and written, s (queue_depth must cover it)."""
 
     def __post_init__(self) -> None:
         if not self.topics or any(not t.startswith("/") for t in self.topics):
             raise ValueError(f"topics must be absolute topic names, got {list(self.topics)}")
         if self.queue_depth < 1:
             raise ValueError(f"queue_depth must be >= 1, got {self.queue_depth}")
+        if not (0.0 < self.drain_period_s <= 0.5):
+            raise ValueError(f"drain_period_s must be in (0, 0.5] s, got {self.drain_period_s}")
         parse_labels(self.labels)
 
 
@@ -76,6 +87,10 @@ class RecorderNode(Node):
                                 compression=self.cfg.compression, custom_data=parse_labels(self.cfg.labels))
         self._subs: dict[str, tuple[object, str]] = {}  # topic -> (subscription, reliability)
         self._types: dict[str, str] = {}
+        # Owns the subscriptions; never added to an executor (see the module docstring).
+        self._io = Node(f"{self.get_name()}_io", context=self.context, start_parameter_services=False)
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.create_timer(self.cfg.drain_period_s, self._drain)
         self.create_timer(self.cfg.discovery_period_s, self._discover)
         self.create_timer(min(0.5, self.cfg.flush_interval_s), self.writer.flush_if_due)
         self.get_logger().info(f"recording {len(self.cfg.topics)} topics to {self.writer.path}")
@@ -106,7 +121,7 @@ class RecorderNode(Node):
                 if self._subs[topic][1] == "reliable" and reliability != "reliable":
                     # A best-effort publisher joined: a reliable subscription would never match it.
                     self.get_logger().warn(f"{topic}: a best-effort publisher appeared; resubscribing best effort")
-                    self.destroy_subscription(self._subs.pop(topic)[0])
+                    self._io.destroy_subscription(self._subs.pop(topic)[0])
                 else:
                     continue
             msgtype = TOPIC_TYPES.get(topic) or next(iter(graph.get(topic, [])), "")
@@ -120,18 +135,31 @@ class RecorderNode(Node):
                 continue
             self.writer.add_topic(topic, msgtype, offered)
             self._types[topic] = msgtype
-            sub = self.create_subscription(cls, topic, self._callback(topic), qos, raw=True)
+            sub = self._io.create_subscription(cls, topic, lambda _msg: None, qos, raw=True)
             self._subs[topic] = (sub, reliability)
             self.get_logger().info(f"recording {topic} [{msgtype}] ({reliability}, depth {self.cfg.queue_depth})")
 
-    def _callback(self, topic: str):
+    def _drain(self) -> None:
+        """Take every waiting message from every subscription and write it."""
         write, clock = self.writer.write, self.get_clock()
-
-        def on_message(data: bytes, info) -> None:
-            write(topic, data, clock.now().nanoseconds, info.get("source_timestamp") or None)
-        return on_message
+        for topic, (sub, _) in list(self._subs.items()):
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    data, info = taken
+                    recv = info.get("received_timestamp", 0)
+                    if self._sim_time or not recv:
+                        recv = clock.now().nanoseconds
+                    write(topic, data, recv, info.get("source_timestamp") or None)
 
     def close(self) -> None:
+        try:
+            self._drain()  # what arrived since the last tick
+        except Exception as e:  # noqa: BLE001 - the context may be shut down already; close the bag anyway
+            print(f"[recorder_node] last drain skipped: {e}", flush=True)
+        self._io.destroy_node()
         path = self.writer.close()
         counts = self.writer.message_counts
         # print, not the logger: after SIGINT/SIGTERM the context is shut down and /rosout is gone.

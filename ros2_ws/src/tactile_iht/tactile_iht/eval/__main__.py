@@ -53,7 +53,7 @@ def main(argv=None) -> int:
         try:
             ev = evaluate_bag(path, policy=args.policy, object_name=args.object_name, tilt_deg=args.tilt,
                               goal=args.goal, time_limit_s=args.time_limit, success_threshold_m=args.threshold,
-                              plots_dir=None if args.no_plots else out / Path(path).name)
+                              plots_dir=None if args.no_plots else out / Path(path).name, progress=True)
         except (BagError, ValueError, OSError) as e:
             print(f"[eval] {path}: {e}", file=sys.stderr)
             failed.append(str(path))

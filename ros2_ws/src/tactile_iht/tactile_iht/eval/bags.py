@@ -37,10 +37,10 @@ def _goal_from(text: str | None) -> np.ndarray | None:
 
 def evaluate_bag(path, *, policy: str | None = None, object_name: str | None = None, tilt_deg: float | None = None,
                  goal: Sequence[float] | str | None = None, axis=(0.0, 1.0, 0.0), time_limit_s: float = 120.0,
-                 success_threshold_m: float = 0.0, plots_dir=None) -> BagEvaluation:
+                 success_threshold_m: float = 0.0, plots_dir=None, progress: bool = False) -> BagEvaluation:
     """Metrics (and, with plots_dir, PNG plots) of one bag. Raises BagError subclasses for bags
-    without a usable /object/pose."""
-    bag: Bag = read_bag(path, require=[C.TOPIC_OBJECT_POSE])
+    without a usable /object/pose. progress: a tqdm bar while reading the bag."""
+    bag: Bag = read_bag(path, require=[C.TOPIC_OBJECT_POSE], progress=progress)
     problems = list(bag.problems)
     pose = bag.pose()
     if len(pose) == 0:
