@@ -40,8 +40,8 @@ def recordings(tmp_path_factory, request):
     write_bag(d / "u0", make_rollout("u0", "U3-Axis", scale=0.135, z_centre=-1.0, z_sigma=1.0, seed=7),
               translation=-0.01)
     entries.append({"path": "u0", "policy": "U3-Axis", "object": "cylinder", "tilt": 0})
-    # Bad inputs: no z_hat; too short for a gait cycle; a misnamed joint; a missing recording.
-    write_bag(d / "noz", make_rollout("noz", "S3-Axis", scale=0.135), drop=("z",))
+    # Bad inputs: no z_hat (and no object pose); too short for a gait cycle; a misnamed joint; a missing recording.
+    write_bag(d / "noz", make_rollout("noz", "S3-Axis", scale=0.135), drop=("z", "pose"))
     entries.append({"path": "noz", "policy": "S3-Axis", "object": "cylinder", "tilt": 0})
     write_bag(d / "short", make_rollout("short", "S3-Axis", duration=0.9, z_centre=1.0))
     entries.append({"path": "short", "policy": "S3-Axis", "object": "cylinder", "tilt": 0})
@@ -109,7 +109,8 @@ def test_cli_end_to_end(recordings, tmp_path, capsys):
     assert f"gait: skipped: {d / 'short'}: too short for one gait cycle" in problems
     assert (f"gait: skipped: {d / 'badname'} /allegro/joint_states: missing names ['joint_15.0'] "
             "(expected joint_0.0..joint_15.0); reader: /allegro/joint_states: names ['joint_15'] ignored\n") in problems
-    assert "load:" not in problems.replace("load: skipped", "")   # each reason once, where it bites
+    assert f"load: {d / 'noz'}: no /object/pose and no 'success' in the manifest: outcome unknown" in problems
+    assert problems.count("load:") == 2                  # each other reason once, where it bites
     assert f"load: skipped: {d / 'gone'}: cannot read the recording" in problems
     summary = json.loads((out / "summary.json").read_text())
     assert summary["gait"]["portraits"] == [str(d / "p0"), str(d / "s0")]

@@ -7,7 +7,7 @@ from conftest import cluster, make_rollout
 
 from tactile_iht.analysis import (InputError, Rollout, bootstrap_dispersion, dispersion, dispersion_table,
                                   success_correlation, tsne_embedding)
-from tactile_iht.analysis.rollout import check_extrinsics, outcome_from_positions
+from tactile_iht.analysis.rollout import check_extrinsics
 
 # Mean norm of an isotropic 8-D Gaussian with standard deviation s: s sqrt(2) G(9/2) / G(4).
 CHI8_MEAN = math.sqrt(2) * math.gamma(4.5) / math.gamma(4.0)  # 2.7416
@@ -90,15 +90,3 @@ def test_extrinsics_checks_name_the_problem():
         check_extrinsics(Rollout(name="x", policy="A"))
     with pytest.raises(InputError, match=r"x: z_hat has shape \(5, 7\), expected \(Tz, 8\)"):
         check_extrinsics(Rollout(name="x", policy="A", z_hat=np.zeros((5, 7))))
-
-
-def test_outcome_is_the_papers_rule():
-    t = np.arange(0.0, 200.0, 1.0)
-    pos = np.zeros((len(t), 3))
-    pos[:, 1] = -0.001 * t          # drifts backward: never translated -> failure
-    assert outcome_from_positions(t, pos) == (False, 0.0)
-    pos[130:, 1] = 0.5               # moves forward only after 120 s: still a failure
-    assert outcome_from_positions(t, pos)[0] is False
-    pos[60, 1] = 0.02
-    ok, d = outcome_from_positions(t, pos)
-    assert ok is True and d == pytest.approx(0.02)

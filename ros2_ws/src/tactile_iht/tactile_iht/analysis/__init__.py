@@ -14,8 +14,8 @@
 from .cli import AnalysisConfig, analyse
 from .gait import GaitConfig, Sections, rollout_sections, section_crossings, spread_table
 from .latent import bootstrap_dispersion, dispersion, dispersion_table, success_correlation, tsne_embedding
-from .rollout import InputError, Rollout, load_rollout_npz, outcome_from_positions, save_rollout
+from .rollout import InputError, Rollout, load_rollout_npz, save_rollout
 
 __all__ = ["AnalysisConfig", "GaitConfig", "analyse", "InputError", "Rollout", "Sections", "bootstrap_dispersion", "dispersion",
-           "dispersion_table", "load_rollout_npz", "outcome_from_positions", "rollout_sections", "section_crossings",
+           "dispersion_table", "load_rollout_npz", "rollout_sections", "section_crossings",
            "save_rollout", "spread_table", "success_correlation", "tsne_embedding"]

@@ -33,7 +33,7 @@ import yaml
 from tactile_iht.constants import (EXTRINSICS_NAMES, JOINT_NAMES, TOPIC_JOINT_STATES, TOPIC_OBJECT_POSE,
                                    TOPIC_POLICY_EXTRINSICS)
 
-from .rollout import InputError, Rollout, load_rollout_npz, outcome_from_positions
+from .rollout import InputError, Rollout, load_rollout_npz
 
 
 @dataclasses.dataclass
@@ -49,7 +49,9 @@ class ManifestEntry:
 
 @dataclasses.dataclass
 class OutcomeConfig:
-    """How the outcome is computed from /object/pose (paper: > 0 mm within 120 s)."""
+    """How the outcome is computed from /object/pose (paper: > 0 mm within 120 s), with the
+    evaluation's metric (:func:`tactile_iht.eval.translation_metrics`, which also ends a rollout
+    when the object drops)."""
 
     axis: tuple = (0.0, 1.0, 0.0)
     """Desired translation direction in the pose frame (world +y in this project's scene)."""
@@ -209,12 +211,22 @@ def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig())
         else:
             r.t_z, r.z_hat = t, pos
     have_pose = TOPIC_OBJECT_POSE in bag and len(bag[TOPIC_OBJECT_POSE]) > 0
+    pose_error = ""
     if have_pose:
+        from tactile_iht.eval import translation_metrics
         ps = bag.pose()
-        r.success, r.distance = outcome_from_positions(_times(ps), ps.position, outcome.axis,
-                                                       outcome.horizon_s, outcome.threshold_m)
+        t = _times(ps)
+        keep = _increasing(t, f"{path} {TOPIC_OBJECT_POSE}", r.notes)
+        try:
+            m = translation_metrics(t[keep], ps.position[keep], axis=outcome.axis, time_limit_s=outcome.horizon_s,
+                                    success_threshold_m=outcome.threshold_m)
+            r.success, r.distance = m.success, m.max_distance_m
+        except ValueError as e:
+            pose_error = f"{path}: {TOPIC_OBJECT_POSE} gives no outcome ({e}) and the manifest no 'success'"
     if entry.success is not None:
         r.success = entry.success
+    elif pose_error:
+        problems.append(pose_error)
     elif not have_pose:
         problems.append(f"{path}: no {TOPIC_OBJECT_POSE} and no 'success' in the manifest: outcome unknown")
     return r, problems

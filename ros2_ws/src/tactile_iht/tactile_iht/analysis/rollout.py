@@ -97,26 +97,6 @@ def check_extrinsics(r: Rollout) -> None:
         raise InputError(f"{r.name}: z_hat contains NaN or inf")
 
 
-def outcome_from_positions(t: np.ndarray, pos: np.ndarray, axis=(0.0, 1.0, 0.0),
-                           horizon_s: float = 120.0, threshold_m: float = 0.0) -> tuple[bool, float]:
-    """The paper's success and distance from object positions.
-
-    t: (N,) s; pos: (N, 3) m, world frame; axis: the desired translation direction (world +y in
-    this project's scene). Distance = the maximum displacement from the first pose along ``axis``
-    within ``horizon_s`` of the first pose; success = distance > ``threshold_m`` (paper: 0 mm).
-    Returns (success, distance_m).
-    """
-    t = np.asarray(t, dtype=np.float64)
-    pos = np.asarray(pos, dtype=np.float64)
-    if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) != len(t) or len(t) == 0:
-        raise InputError(f"object positions have shape {pos.shape} for {t.shape} times; expected (N, 3)")
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    keep = t - t[0] <= horizon_s
-    d = float(np.max((pos[keep] - pos[0]) @ a))
-    return d > threshold_m, d
-
-
 _ARRAYS = ("t", "q", "qdot", "z_hat", "t_z")
 
 
