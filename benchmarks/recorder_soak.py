@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# A private DDS domain: another graph on this machine must not feed (or drain) the soak.
+os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 
 import numpy as np  # noqa: E402
 import psutil  # noqa: E402
@@ -82,11 +84,13 @@ def main(argv=None) -> int:
     b = read_bag(bag)
     read_s = time.monotonic() - t_read
     drops = {t: int(n - len(np.unique(b[t].stamp_ns))) if t in b else int(n) for t, n in published["counts"].items()}
+    extra = {t: int(len(b[t]) - n) for t, n in published["counts"].items() if t in b and len(b[t]) > n}
     size = sum(f.stat().st_size for f in bag.iterdir())
     cpu_a = np.asarray(cpu[2:] or cpu)  # the first samples include start-up
     res = {
         "seconds": args.seconds, "wall_s": round(wall, 1), "published": published["counts"],
         "total_published": sum(published["counts"].values()), "dropped": drops, "total_dropped": sum(drops.values()),
+        "extra_recorded": extra, "ros_domain_id": os.environ["ROS_DOMAIN_ID"],
         "publisher_max_late_s": round(published["max_late_s"], 4),
         "recorder_cpu_percent_mean": round(float(cpu_a.mean()), 1),
         "recorder_cpu_percent_p95": round(float(np.percentile(cpu_a, 95)), 1),

@@ -6,6 +6,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,11 @@ def test_live_view_of_the_graph(tmp_path):
     viewer = subprocess.Popen([str(VIEWER), "--ros-args", "-p", f"rrd_path:={rrd}"], env=_env(tmp_path), cwd=tmp_path,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any("viewing the graph" in ln for ln in lines):
+            lines.append(viewer.stdout.readline())  # the scene and rerun load after start-up
+        assert any("viewing the graph" in ln for ln in lines), "".join(lines)
         pub = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "recorder_publisher.py"), "--seconds", "3",
                               "--wait-subscribers", "20", "--wait-topics", "/allegro/joint_states", "/allegro/joint_cmd",
                               "/reskin/tactile", "/object/pose"], env=_env(tmp_path), capture_output=True, text=True, timeout=60)

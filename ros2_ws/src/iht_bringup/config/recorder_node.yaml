@@ -10,3 +10,4 @@ recorder_node:
     flush_interval_s: 1.0
     compression: zstd
     discovery_period_s: 0.5
+    drain_period_s: 0.005

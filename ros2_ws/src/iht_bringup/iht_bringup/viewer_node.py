@@ -64,15 +64,8 @@ class ViewerNode(Node):
     def __init__(self) -> None:
         super().__init__("viewer_node")
         self.cfg = declare_config(self, ViewerConfig)
-        from tactile_iht.sim.scene import SceneConfig
-        from tactile_iht.viz import RerunLogger, start_server
         self.server = None
-        url = self.cfg.connect_url or None
-        if self.cfg.serve:
-            self.server, url = start_server(self.cfg.grpc_port, self.cfg.web_port, self.cfg.memory_limit)
-            self.get_logger().info(f"rerun server on {url}; web viewer http://127.0.0.1:{self.cfg.web_port}")
-        self.viz = RerunLogger("tactile_iht_live", rrd_path=self.cfg.rrd_path or None, connect_url=url,
-                               scene=SceneConfig(object=self.cfg.scene_object))
+        self.viz = None
         self._last_hand = -1e18
         self._warned: set[str] = set()
         self.create_subscription(JointState, C.TOPIC_JOINT_STATES, self._on_joints, VIEW_QOS)
@@ -81,7 +74,21 @@ class ViewerNode(Node):
         self.create_subscription(JointState, C.TOPIC_POLICY_EXTRINSICS, self._on_extrinsics, VIEW_QOS)
         self.create_subscription(PoseStamped, C.TOPIC_OBJECT_POSE, self._on_pose, VIEW_QOS)
         self.create_subscription(PointCloud2, self.cfg.tactile_topic, self._on_tactile, VIEW_QOS)
-        self.get_logger().info(f"viewing the graph" + (f"; writing {self.cfg.rrd_path}" if self.cfg.rrd_path else ""))
+        # The scene model and rerun take seconds to load on a busy machine: do it once spinning,
+        # so that a shutdown request meanwhile ends the node cleanly.
+        self._setup_timer = self.create_timer(0.0, self._setup)
+
+    def _setup(self) -> None:
+        self._setup_timer.cancel()
+        from tactile_iht.sim.scene import SceneConfig
+        from tactile_iht.viz import RerunLogger, start_server
+        url = self.cfg.connect_url or None
+        if self.cfg.serve:
+            self.server, url = start_server(self.cfg.grpc_port, self.cfg.web_port, self.cfg.memory_limit)
+            self.get_logger().info(f"rerun server on {url}; web viewer http://127.0.0.1:{self.cfg.web_port}")
+        self.viz = RerunLogger("tactile_iht_live", rrd_path=self.cfg.rrd_path or None, connect_url=url,
+                               scene=SceneConfig(object=self.cfg.scene_object))
+        self.get_logger().info("viewing the graph" + (f"; writing {self.cfg.rrd_path}" if self.cfg.rrd_path else ""))
 
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
@@ -89,6 +96,8 @@ class ViewerNode(Node):
             self.get_logger().warn(text)
 
     def _on_joints(self, msg: JointState) -> None:
+        if self.viz is None:
+            return
         try:
             q = joint_vector(msg)
             qd = joint_vector(msg, "velocity") if len(msg.velocity) else None
@@ -101,28 +110,38 @@ class ViewerNode(Node):
             self.viz.log_hand(t, q)
 
     def _on_cmd(self, msg: JointState) -> None:
+        if self.viz is None:
+            return
         try:
             self.viz.log_joint_target(seconds_from_stamp(msg.header.stamp), joint_vector(msg))
         except JointOrderError as e:
             self._warn_once("cmd", f"{C.TOPIC_JOINT_CMD}: {e}")
 
     def _on_action(self, msg: JointState) -> None:
+        if self.viz is None:
+            return
         try:
             self.viz.log_action(seconds_from_stamp(msg.header.stamp), joint_vector(msg))
         except JointOrderError as e:
             self._warn_once("action", f"{C.TOPIC_POLICY_ACTION}: {e}")
 
     def _on_extrinsics(self, msg: JointState) -> None:
+        if self.viz is None:
+            return
         try:
             self.viz.log_extrinsics(seconds_from_stamp(msg.header.stamp), joint_vector(msg, names=C.EXTRINSICS_NAMES))
         except JointOrderError as e:
             self._warn_once("extrinsics", f"{C.TOPIC_POLICY_EXTRINSICS}: {e}")
 
     def _on_pose(self, msg: PoseStamped) -> None:
+        if self.viz is None:
+            return
         p, o = msg.pose.position, msg.pose.orientation
         self.viz.log_object_pose(seconds_from_stamp(msg.header.stamp), (p.x, p.y, p.z), (o.w, o.x, o.y, o.z))
 
     def _on_tactile(self, msg: PointCloud2) -> None:
+        if self.viz is None:
+            return
         raw = self.cfg.tactile_topic == C.TOPIC_RESKIN_RAW
         try:
             v = cloud_fields(msg, ("bx", "by", "bz") if raw else ("sx", "sy", "sz"))
@@ -133,7 +152,8 @@ class ViewerNode(Node):
         self.viz.log_tactile(seconds_from_stamp(msg.header.stamp), v, raw=raw)
 
     def close(self) -> None:
-        self.viz.close()
+        if self.viz is not None:
+            self.viz.close()
         if self.server is not None and self.server.poll() is None:
             self.server.terminate()
             self.server.wait(timeout=10)
