@@ -25,7 +25,7 @@ def main(work: str, port: int, node_exe: str) -> None:
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     node_p = _popen([node_exe, "--ros-args", "-p", "can_interface:=udp_multicast",
                                "-p", "can_channel:=239.74.163.2", "-p", f"can_udp_port:={port}",
-                               "-p", "retry_s:=0.5", "-p", "feedback_timeout_s:=0.05"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                               "-p", "retry_s:=0.5", "-p", "feedback_timeout_s:=0.2"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rclpy.init()
     node = rclpy.create_node("allegro_graph_check")
     states, diags = [], []

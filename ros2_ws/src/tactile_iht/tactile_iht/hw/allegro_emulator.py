@@ -194,12 +194,16 @@ class AllegroEmulator:
             while sched and now - self.t0 >= sched[0][0]:
                 _, kind, arg = sched.pop(0)
                 self.inject(kind, arg)
-            while t_sim <= now:      # physics catches up with the wall clock
+            n = 0
+            while t_sim <= now and n < 5:      # physics catches up with the wall clock ...
                 with self._lock:
                     tau = pwm_to_torque(self.pwm) if self.system_on else np.zeros(16)
                     self.data.ctrl[self.idx.act_hand] = tau
                     mujoco.mj_step(self.model, self.data)
                 t_sim += dt
+                n += 1
+            if now - t_sim > 0.05:              # ... but a starved emulator runs slow rather than
+                t_sim = now                     # hogging the CPU (and the GIL) to catch up
             pos_ms, _, temp_ms = self.period_ms
             if pos_ms and now >= next_pos:
                 self._send_positions()

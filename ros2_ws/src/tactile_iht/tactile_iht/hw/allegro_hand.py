@@ -447,8 +447,13 @@ class AllegroHand:
             self._fresh[:] = False
             self.counters["full_sets"] += 1
             q = self.q.copy()
-            if self._full_q_prev is not None and t > self._full_t_prev:
-                v = (q - self._full_q_prev) / (t - self._full_t_prev)
+            if self._full_q_prev is not None:
+                # The hand samples on its own fixed period; receipt times jitter and frames can
+                # arrive in bursts, so dt is the nominal period times the number of periods that
+                # elapsed (a burst would otherwise divide by ~0 and kick the D term).
+                period = self.cfg.position_period_ms * 1e-3
+                dt = max(1, round((t - self._full_t_prev) / period)) * period
+                v = (q - self._full_q_prev) / dt
                 a = self.cfg.velocity_alpha
                 self.qd = a * v + (1 - a) * self.qd
             if self.last_full_set:
