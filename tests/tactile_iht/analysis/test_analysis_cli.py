@@ -161,3 +161,20 @@ def test_simulated_rollouts_as_npz(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(InputError, match="junk.npz: not a rollout .npz"):
         load_rollout(ManifestEntry(tmp_path / "junk.npz"))
+
+
+def test_recording_is_trimmed_to_the_policy_run(tmp_path, write_bag_module):
+    # The policy publishes z_hat only after its start-up ramp: here from t = 2 s on.
+    r = make_rollout("late", "S3-Axis", scale=1.0)
+    late = r.t_z >= 2.0
+    r.t_z, r.z_hat = r.t_z[late], r.z_hat[late]
+    write_bag_module(tmp_path / "late", r)
+    entry = ManifestEntry(tmp_path / "late", policy="S3-Axis")
+    got, problems = load_rollout(entry)
+    assert problems == []
+    assert got.t[0] - got.t_z[0] >= 0.0 and got.t[0] - got.t_z[0] < 1 / 300 + 1e-9
+    assert len(got.t) == 3000 - 600
+    # Object y = 0.05 m * t / 9.9 s (poses every 0.1 s up to 9.9 s): from 2 s on it moves 0.05 * 7.9 / 9.9.
+    assert got.distance == pytest.approx(0.05 * 7.9 / 9.9, rel=1e-9)
+    whole, _ = load_rollout(entry, trim=False)
+    assert len(whole.t) == 3000 and whole.distance == pytest.approx(0.05)

@@ -43,6 +43,8 @@ class AnalysisConfig:
     reference_policy: Optional[str] = None
     """Policy the section spread is compared to, % (None: the first whose label contains
     "proprio", else the first policy)."""
+    trim: bool = True
+    """Use a recording only while the policy ran (first to last z_hat message)."""
     figures: bool = True
     """Draw the PNGs (and the t-SNE, which exists only for its picture and latent_tsne.csv)."""
     gait: GaitConfig = dataclasses.field(default_factory=GaitConfig)
@@ -187,6 +189,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, Path, Analys
     p.add_argument("--reference-policy", default=None,
                    help="policy the section spread is compared to (default: the one named *proprio*)")
     p.add_argument("--no-figures", action="store_true", help="numbers only: no PNGs, no t-SNE")
+    p.add_argument("--no-trim", action="store_true",
+                   help="use whole recordings, not only the time the policy ran (first to last z_hat)")
     p.add_argument("--direction", choices=("down", "up"), default=d.gait.direction,
                    help="section crossing direction of q_dot = 0")
     p.add_argument("--velocity", choices=("auto", "recorded", "derivative"), default=d.gait.velocity,
@@ -203,7 +207,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> tuple[Path, Path, Analys
     cfg = AnalysisConfig(seed=a.seed, n_boot=a.n_boot, tsne_max_points=a.tsne_max_points,
                          perplexity=a.perplexity,
                          portrait_policies=tuple(a.portrait_policies) if a.portrait_policies else None,
-                         reference_policy=a.reference_policy, figures=not a.no_figures,
+                         reference_policy=a.reference_policy, figures=not a.no_figures, trim=not a.no_trim,
                          gait=GaitConfig(direction=a.direction, velocity=a.velocity),
                          outcome=OutcomeConfig(axis=tuple(a.axis), horizon_s=a.horizon,
                                                threshold_m=1e-3 * a.threshold_mm))
@@ -221,7 +225,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for i, entry in enumerate(entries):
         t0 = time.monotonic()
         try:
-            r, probs = load_rollout(entry, cfg.outcome)
+            r, probs = load_rollout(entry, cfg.outcome, cfg.trim)
         except InputError as e:
             problems.append(f"load: skipped: {e}")
             log(f"[{i + 1}/{len(entries)}] {entry.path}: SKIPPED: {e}")

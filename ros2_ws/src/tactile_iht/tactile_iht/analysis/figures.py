@@ -123,7 +123,8 @@ def plot_phase_portraits(pairs: Sequence[tuple[Rollout, Sections]], path: Path,
             ax.tick_params(labelsize=7)
         handles.append(line)
         x0 = gs[0, 5 * b].get_position(fig).x0
-        fig.text(x0, 0.955, f"{r.policy}  ({r.object} {r.tilt:g}°, {Path(r.name).name})",
+        where = "/".join(Path(r.name).parts[-2:])  # a bag directory is often .../<run>/bag
+        fig.text(x0, 0.955, f"{r.policy}  ({r.object} {r.tilt:g}°, {where})",
                  fontsize=11, fontweight="bold")
     fig.legend(handles=handles + [sec, pts], loc="lower center", ncol=len(handles) + 2, frameon=False)
     fig.savefig(path, dpi=150)

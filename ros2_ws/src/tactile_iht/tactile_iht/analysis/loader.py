@@ -30,8 +30,8 @@ from typing import Optional
 import numpy as np
 import yaml
 
-from tactile_iht.constants import (EXTRINSICS_NAMES, JOINT_NAMES, TOPIC_JOINT_STATES, TOPIC_OBJECT_POSE,
-                                   TOPIC_POLICY_EXTRINSICS)
+from tactile_iht.constants import (EXTRINSICS_NAMES, JOINT_NAMES, POLICY_HZ, TOPIC_JOINT_STATES,
+                                   TOPIC_OBJECT_POSE, TOPIC_POLICY_EXTRINSICS)
 
 from .rollout import InputError, Rollout, load_rollout_npz
 
@@ -157,8 +157,14 @@ def _joint_arrays(series, names: tuple[str, ...], what: str, notes: list, proble
     return t[keep], pos[keep], None if vel is None else vel[keep]
 
 
-def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig()) -> tuple[Rollout, list[str]]:
+def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig(),
+                 trim: bool = True) -> tuple[Rollout, list[str]]:
     """Build one :class:`Rollout` from a recording (read with :func:`tactile_iht.io.read_bag`).
+
+    trim: keep joint states and object poses only while the policy ran, i.e. from the first to
+    one policy step after the last z_hat message (policy_node publishes z_hat only once its
+    start-up ramp is done), so the grasp and the ramp count neither as gait nor as translation.
+    Without z_hat the whole recording is used.
 
     Missing parts do not raise: the array stays ``None``, ``Rollout.absent`` and the returned
     problem list say why (the analysis that needs it then skips this rollout with that reason). Raises :class:`InputError`
@@ -210,6 +216,18 @@ def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig())
             r.t, r.q, r.qdot = t, pos, vel
         else:
             r.t_z, r.z_hat = t, pos
+    window = None
+    if trim and r.t_z is not None:
+        window = (r.t_z[0], r.t_z[-1] + 1.0 / POLICY_HZ)
+        if r.t is not None:
+            inside = (r.t >= window[0]) & (r.t <= window[1])
+            r.t, r.q = r.t[inside], r.q[inside]
+            r.qdot = None if r.qdot is None else r.qdot[inside]
+            if len(r.t) < 3:
+                r.absent["joint_states"] = (f"{path}: only {len(r.t)} joint states while the policy ran "
+                                            f"({window[0]:.2f}..{window[1]:.2f} s)")
+                problems.append(r.absent["joint_states"])
+                r.t = r.q = r.qdot = None
     have_pose = TOPIC_OBJECT_POSE in bag and len(bag[TOPIC_OBJECT_POSE]) > 0
     pose_error = ""
     if have_pose:
@@ -217,6 +235,8 @@ def load_rollout(entry: ManifestEntry, outcome: OutcomeConfig = OutcomeConfig())
         ps = bag.pose()
         t = _times(ps)
         keep = _increasing(t, f"{path} {TOPIC_OBJECT_POSE}", r.notes)
+        if window is not None:
+            keep &= (t >= window[0]) & (t <= window[1])
         try:
             m = translation_metrics(t[keep], ps.position[keep], axis=outcome.axis, time_limit_s=outcome.horizon_s,
                                     success_threshold_m=outcome.threshold_m)
