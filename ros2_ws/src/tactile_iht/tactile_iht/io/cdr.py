@@ -69,7 +69,7 @@ class _Buf:
         return SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nsec), frame_id=self.string())
 
 
-_names_cache: list = [b"", []]  # the raw bytes of the last name sequence and its strings
+_names_cache: list[tuple[bytes, list[str]]] = []  # raw bytes of recent name sequences, their strings
 
 
 def joint_state(data: bytes) -> SimpleNamespace:
@@ -77,14 +77,17 @@ def joint_state(data: bytes) -> SimpleNamespace:
     h = r.header()
     r.align(4)
     start = r.p
-    raw = _names_cache[0]
-    if raw and bytes(r.b[start:start + len(raw)]) == raw:
-        # Every message of a topic repeats the same 16 names: skip re-parsing them.
-        names = list(_names_cache[1])
-        r.p = start + len(raw)
+    for raw, cached in _names_cache:
+        # Every message of a topic repeats the same names (16 joints, 8 extrinsics): match the
+        # bytes instead of re-parsing the strings.
+        if r.b[start:start + len(raw)] == raw:
+            names = list(cached)
+            r.p = start + len(raw)
+            break
     else:
         names = [r.string() for _ in range(r.u32())]
-        _names_cache[0], _names_cache[1] = bytes(r.b[start:r.p]), list(names)
+        _names_cache.insert(0, (bytes(r.b[start:r.p]), list(names)))
+        del _names_cache[4:]
     return SimpleNamespace(header=h, name=names, position=r.f64_array(), velocity=r.f64_array(),
                            effort=r.f64_array())
 

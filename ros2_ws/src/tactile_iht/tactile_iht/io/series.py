@@ -94,17 +94,20 @@ class JointSeries(Series):
             cols = np.array([want.get(n, -1) for n in names], dtype=np.int64)
             self._col[names] = cols
             self._unknown.update(n for n in names if n not in want)
+        identity = names == self.names
         rows = {}
         for f in ("position", "velocity", "effort"):
             v = np.asarray(getattr(msg, f), dtype=np.float64)
-            row = np.full(len(self.names), np.nan)
-            if v.size:
-                if v.size != len(names):
-                    self._skip(f"{len(names)} names but {v.size} {f} values")
-                    return
+            if v.size and v.size != len(names):
+                self._skip(f"{len(names)} names but {v.size} {f} values")
+                return
+            if identity or not v.size:
+                rows[f] = v if v.size else None  # None: the field is absent (NaN row at finish)
+            else:
+                row = np.full(len(self.names), np.nan)
                 ok = cols >= 0
                 row[cols[ok]] = v[ok]
-            rows[f] = row
+                rows[f] = row
         for f, row in rows.items():
             self._rows[f].append(row)
         self._st.append(_stamp_ns(msg.header))
@@ -113,8 +116,9 @@ class JointSeries(Series):
     def finish(self) -> None:
         order = self._finish_times()
         n = len(self.names)
+        nan = np.full(n, np.nan)
         for f, rows in self._rows.items():
-            arr = np.vstack(rows) if rows else np.zeros((0, n))
+            arr = np.vstack([nan if r is None else r for r in rows]) if rows else np.zeros((0, n))
             setattr(self, f, arr[order])
         if self._unknown:
             self.problems.append(f"{self.topic}: names {sorted(self._unknown)} ignored; reading {list(self.names)}")
