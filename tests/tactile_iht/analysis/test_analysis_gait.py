@@ -94,7 +94,8 @@ def test_still_joint_has_no_spread_and_is_left_out_of_its_finger():
 
 def test_too_short_for_a_gait_cycle():
     r = make_rollout(duration=0.9)
-    with pytest.raises(InputError, match=r"r: too short for one gait cycle: 0\.9. s .* at most 1 crossing"):
+    with pytest.raises(InputError, match=r"r: too short for one gait cycle: in 0\.9. s of joint states no joint crosses the section "
+                                          r"q_dot = 0 \(down\) more than 1 time\(s\); need 2"):
         rollout_sections(r)
 
 

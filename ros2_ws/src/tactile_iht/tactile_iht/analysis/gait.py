@@ -151,9 +151,9 @@ def rollout_sections(r: Rollout, cfg: GaitConfig = GaitConfig()) -> Sections:
     best = max(len(p) for p in points)
     if best < cfg.min_crossings:
         raise InputError(
-            f"{r.name}: too short for one gait cycle: {t[-1] - t[0]:.2f} s of joint states, at most "
-            f"{best} crossing(s) of the section q_dot = 0 ({cfg.direction}) in any joint; "
-            f"need {cfg.min_crossings}")
+            f"{r.name}: too short for one gait cycle: in {t[-1] - t[0]:.2f} s of joint states no joint "
+            f"crosses the section q_dot = 0 ({cfg.direction}) more than {best} time(s); need "
+            f"{cfg.min_crossings} (a recording shorter than a cycle, or fingers that do not cycle)")
     return Sections(r.name, r.policy, r.object, float(r.tilt), src, v, points, times, std)
 
 
