@@ -49,8 +49,9 @@ def run(seconds: float, load: bool, port: int, rt: bool) -> dict:
     # The emulator stands in for the hand's firmware (deterministic): SCHED_FIFO on the loaded core,
     # so feedback gaps measure the transport and the driver, not the emulator losing its CPU share.
     rt_emu = ["chrt", "-f", "40"] if rt else []
+    emu_log = f"/tmp/drivers_pd_loop_emu_{os.getpid()}.json"
     procs.append(subprocess.Popen(rt_emu + ["taskset", "-c", str(min(other)), sys.executable, "-m", "tactile_iht.hw.allegro_emulator", "--interface", "udp_multicast",
-                                   "--port", str(port)], env=env, stdout=subprocess.DEVNULL))
+                                   "--port", str(port), "--log", emu_log], env=env, stdout=subprocess.DEVNULL))
     exe = os.path.join(get_package_prefix("allegro_driver"), "lib", "allegro_driver", "allegro_node")
     # rt: the whole node under SCHED_FIFO 50 on CPU 0 (parameters realtime_priority, cpu). Raising only the PD thread is not enough in
     # Python: a normal-priority thread holding the GIL and preempted by other load stalls the PD
@@ -94,7 +95,13 @@ def run(seconds: float, load: bool, port: int, rt: bool) -> dict:
                 p.kill()
     keys = ("state", "fault", "fault_after_configure_s", "rate_hz", "period_err_p50_ms", "period_err_p99_ms", "period_err_max_ms", "overruns",
             "ticks", "feedback_gap_p99_ms", "feedback_gap_max_ms")
-    return {"seconds": seconds, "load": load, "realtime": rt, **{k: last.get(k) for k in keys}}
+    emu_gaps = {}
+    if os.path.exists(emu_log):
+        with open(emu_log) as f:
+            emu_gaps = json.load(f).get("position_send_gap_ms", {})
+        os.unlink(emu_log)
+    return {"seconds": seconds, "load": load, "realtime": rt, **{k: last.get(k) for k in keys},
+            "emulator_send_gap_ms": emu_gaps}
 
 
 def main() -> int:
@@ -115,7 +122,8 @@ def main() -> int:
     print(f"PD loop: {rate:.2f} Hz (target 300 +-1 %: {'ok' if abs(rate - 300) <= 3 else 'MISSED'}), "
           f"period error p50 {r['period_err_p50_ms']} / p99 {r['period_err_p99_ms']} / max {r['period_err_max_ms']} ms "
           f"(p99 <= 1 ms: {'ok' if p99 <= 1.0 else 'MISSED'}); feedback gap p99 {r['feedback_gap_p99_ms']} "
-          f"max {r['feedback_gap_max_ms']} ms; state {r['state']} {r['fault']}")
+          f"max {r['feedback_gap_max_ms']} ms (emulator's own send gaps {r['emulator_send_gap_ms']}); "
+          f"state {r['state']} {r['fault']}")
     return 0
 
 

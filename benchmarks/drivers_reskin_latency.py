@@ -94,7 +94,7 @@ def main() -> int:
         writes.setdefault(idx % 1000, []).append(t)
 
     def latency(k, t_recv):
-        ts = [t for t in writes.get(k % 1000, []) if t <= t_recv]
+        ts = [t for t in writes.get(k % 1000, []) if t_recv - 1.0 <= t <= t_recv]   # ids repeat every 12.8 s
         return t_recv - max(ts) if ts else None
 
     lat_tac = [latency(raw_by_stamp[s][0], t) for s, t in tac if s in raw_by_stamp]

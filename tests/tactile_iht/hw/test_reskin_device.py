@@ -188,3 +188,22 @@ def test_exclusive_open_and_missing_port(tmp_path):
 def test_bad_config_names_the_parameter(kw, name):
     with pytest.raises(ValueError, match=name):
         ReskinConfig(**kw)
+
+
+def test_replayed_bytes_through_the_driver():
+    """The third transport: recorded bytes (here: 40 frames with garbage between) replayed."""
+    from tactile_iht.hw.reskin_device import ReplaySource
+    from tactile_iht.hw.reskin_serial import encode_binary
+    rng = np.random.default_rng(2)
+    frames = [encode_binary(rng.normal(0, 100, (16, 3)), np.full(16, 30.0)) for _ in range(40)]
+    data = b"".join(f + (b"\xaa\r\n" if k % 7 == 3 else b"") for k, f in enumerate(frames))
+    got = []
+    cfg = ReskinConfig(port="replay", baseline_samples=5, stale_timeout_s=5.0)
+    dev = ReskinDevice(cfg, got.append, source_factory=lambda: ReplaySource(data, chunk=100, bytes_per_s=50_000))
+    dev.start()
+    t0 = time.monotonic()
+    while len(got) < 35 and time.monotonic() - t0 < 3.0:
+        time.sleep(0.01)
+    dev.stop()
+    assert len(got) == 35                    # 40 frames - 5 baseline frames, none lost to the garbage
+    assert dev.status().garbage_bytes >= 3 * 5

@@ -69,6 +69,8 @@ class AllegroEmulator:
         # Logs for tests/benchmarks: (time.monotonic(), name, payload)
         self.events: list[tuple[float, str, object]] = []
         self.torque_frames = 0
+        self.position_send_gaps: list[float] = []     # s between periodic position reports
+        self._last_pos_send = 0.0
 
     # ---------------------------------------------------------------------------------------
     def start(self) -> "AllegroEmulator":
@@ -128,6 +130,10 @@ class AllegroEmulator:
             pass
 
     def _send_positions(self) -> None:
+        now = time.monotonic()
+        if self._last_pos_send:
+            self.position_send_gaps.append(now - self._last_pos_send)
+        self._last_pos_send = now
         q = self.q()
         drop = self._drop_finger
         for f in range(4):
@@ -258,8 +264,11 @@ def main(argv: list[str] | None = None) -> int:
         emu.stop()
         if a.log:
             with open(a.log, "w") as f:
+                gaps = np.asarray(emu.position_send_gaps[-3000:]) * 1e3
                 json.dump({"t0": emu.t0, "events": emu.events, "final_q": emu.q().tolist(),
-                           "torque_frames": emu.torque_frames}, f)
+                           "torque_frames": emu.torque_frames,
+                           "position_send_gap_ms": {"p99": float(np.percentile(gaps, 99)) if gaps.size else None,
+                                                    "max": float(gaps.max()) if gaps.size else None}}, f)
     return 0
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import threading
 import time
 import tty
@@ -222,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = [(float(s.split(":")[0]), float(s.split(":")[1]) * 1e-6) for s in a.step]
     emu = ReskinEmulator(a.chips, a.format, a.rate, scripted_source(a.chips, a.seed, steps=steps), a.link, a.seed)
     emu.schedule = [parse_fault(s) for s in a.fault]
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))   # clean up the link
     emu.start()
     print(f"reskin emulator: {a.format} {a.chips} chips at {a.rate} Hz on {emu.link} -> {emu.slave_name}", flush=True)
     try:
