@@ -70,13 +70,14 @@ class PolicyRuntime:
         self.goal = g
         self.builder.goal[0] = g
 
-    def reset(self, q_measured, tactile) -> None:
-        """Start an episode: target := q_measured; histories filled with this reading."""
+    def reset(self, q_measured, tactile, target=None) -> None:
+        """Start an episode: target := `target` (default q_measured, clipped to the limits);
+        histories filled with this reading."""
         q = np.asarray(q_measured, np.float64)
         if q.shape != (C.NUM_JOINTS,):
             raise ValueError(f"q_measured must have shape (16,) (rad, CAN order), got {q.shape}")
         lo, hi = self.spec.limits()
-        self.target = np.clip(q, lo, hi)
+        self.target = np.clip(q if target is None else np.asarray(target, np.float64).reshape(C.NUM_JOINTS), lo, hi)
         self.builder.reset(q[None], self.target[None], np.asarray(tactile, np.float32).reshape(1, C.NUM_TAXELS, 3),
                            goal=self.goal[None])
 

@@ -1,0 +1,1 @@
+"""Vectorized in-hand translation environments (CPU MuJoCo; a MuJoCo Warp stub)."""

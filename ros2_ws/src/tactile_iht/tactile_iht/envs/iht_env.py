@@ -1,0 +1,238 @@
+"""Vectorized in-hand translation environment on CPU MuJoCo (Gymnasium-style, auto-reset).
+
+    env = IHTEnv(EnvConfig(num_envs=64))
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(action)   # action (N, 16) policy order, [-1, 1]
+
+obs is a dict: "obs" (N, 99) actor obs, "priv" (N, 38) privileged vector, "proprio_hist"
+(N, 30, 32), "tactile_hist" (N, 30, 48) (zeros when cfg.tactile is False), all raw (networks
+normalize). One step = one 20 Hz control period = 15 physics steps of 1/300 s with the deployed PD
+law inside each (position actuators; tactile_iht.pd). Targets integrate exactly as deployed
+(PolicySpec.next_target), and the observation comes from the shared ObservationBuilder.
+
+Termination (a drop) and truncation (the 20 s limit) are separate. Envs that finish are reset
+inside `step`; the observation they ended on is in info["final_obs"] (same dict, rows of the done
+envs valid) for value bootstrapping, and info["episode"] holds their episode statistics.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import constants as C
+from ..pd import PDGains, apply_to_model
+from ..policy.obs import ObservationBuilder
+from ..policy.spec import DEFAULT_GOAL, PolicySpec
+from ..sim.batch import BatchSim
+from ..sim.objects import get_object
+from ..sim.scene import SceneConfig, build_model, reset_data
+from ..tactile.pointcloud import sample_object_cloud
+from ..tactile.skin import SkinConfig, SkinModel
+from ..transforms import mat_to_quat
+from .config import Box, EnvConfig
+from .grasps import GraspCache
+from .rewards import finger_forces, reward_terms, total_reward
+
+PRIV_DIM = 38
+
+
+def cylinders_to_capsules(model) -> None:
+    """In place: every object cylinder geom becomes a capsule of the same radius and total length."""
+    import mujoco
+    body = model.body("object").id
+    for g in np.flatnonzero(model.geom_bodyid == body):
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER and model.geom_size[g, 1] > model.geom_size[g, 0]:
+            model.geom_type[g] = mujoco.mjtGeom.mjGEOM_CAPSULE
+            model.geom_size[g, 1] -= model.geom_size[g, 0]
+
+
+class IHTEnv:
+    def __init__(self, cfg: EnvConfig | None = None):
+        self.cfg = cfg = cfg or EnvConfig()
+        cfg.validate()
+        n = self.n = cfg.num_envs
+        self.rng = np.random.default_rng(cfg.seed)
+        obj = self.obj = get_object(cfg.object)
+        r = cfg.randomization
+        rand_obj = r.enabled and cfg.object == "cylinder_train"
+        self.cache = GraspCache.load(cfg.object, cfg.grasp_dir)
+        nominal = np.array([obj.scales[i % len(obj.scales)] for i in range(n)])
+        jit = self.rng.uniform(-r.scale_jitter, r.scale_jitter, n) if rand_obj else np.zeros(n)
+        self.scale = nominal + jit
+        self.mass = self.rng.uniform(*r.mass_range, n) if rand_obj else np.full(n, obj.mass)
+        self.com = self.rng.uniform(-r.com_range, r.com_range, (n, 3)) if rand_obj else np.zeros((n, 3))
+        self.friction = self.rng.uniform(*r.friction_range, n) if r.enabled else np.ones(n)
+        self.cache_idx = np.array([self.cache.nearest_scale(s) for s in nominal])
+        models = [build_model(SceneConfig(object=cfg.object, scale=float(self.scale[i]),
+                                          object_mass=float(self.mass[i]) if rand_obj else None,
+                                          com_offset=tuple(self.com[i]), friction=float(self.friction[i]),
+                                          tilt_deg=cfg.tilt_deg)) for i in range(n)]
+        if cfg.capsules:
+            for m in models:
+                cylinders_to_capsules(m)
+        self.sim = BatchSim(models, nthread=cfg.nthread, seed=cfg.seed)
+        self.length = 2 * obj.half_length * self.scale
+        self.spec = PolicySpec(modality=cfg.modality, kind="teacher", priv_dim=PRIV_DIM)
+        self.builder = ObservationBuilder(self.spec, n)
+        self.skin = None
+        if cfg.tactile:
+            clouds = [sample_object_cloud(m, cfg.n_points, seed=cfg.seed + i) for i, m in enumerate(models)]
+            self.skin = SkinModel(np.stack([c.points for c in clouds]), np.array([c.area for c in clouds]),
+                                  SkinConfig(modality=cfg.modality, threshold_noise=r.threshold_noise if r.enabled else 0.0,
+                                             flip_prob=C.TACTILE_FLIP_FRACTION if r.enabled else 0.0),
+                                  seed=cfg.seed)
+        self.tactile = np.zeros((n, C.NUM_TAXELS, 3), np.float32)
+        self.target = np.zeros((n, C.NUM_JOINTS))
+        self.q_init = np.zeros((n, C.NUM_JOINTS))
+        self.q_obs = np.zeros((n, C.NUM_JOINTS))
+        self.joint_bias = np.zeros((n, C.NUM_JOINTS))
+        self.action_bias = np.zeros((n, C.NUM_JOINTS))
+        self.push = np.zeros((n, 3))
+        self.goal = np.tile(np.asarray(DEFAULT_GOAL), (n, 1))
+        self.t = np.zeros(n, np.int64)
+        self.start_x = np.zeros(n)
+        self.ep_return = np.zeros(n)
+        self.ep_max_x = np.zeros(n)
+        self.ep_reached = np.zeros(n, bool)
+        self.ep_first_reach = np.full(n, -1, np.int64)
+        self.obj_body = self.sim.idx.obj_body
+        lo, hi = self.spec.limits()
+        self.observation_space = {"obs": Box(-np.inf, np.inf, (n, self.spec.obs_dim)),
+                                  "priv": Box(-np.inf, np.inf, (n, PRIV_DIM)),
+                                  "proprio_hist": Box(-np.inf, np.inf, (n, self.spec.history, 32)),
+                                  "tactile_hist": Box(-1.0, 1.0, (n, self.spec.history, 48))}
+        self.action_space = Box(-1.0, 1.0, (n, C.NUM_JOINTS))
+
+    # ------------------------------------------------------------------------------------------
+    def _pad_frame(self):
+        """Object position (N, 3), rotation (N, 3, 3) and velocities in the pad frame."""
+        s = self.sim
+        rt = np.swapaxes(s.pad_rot, 1, 2)
+        pos = np.einsum("nij,nj->ni", rt, s.obj_pos - s.pad_pos)
+        rot = rt @ s.obj_rot
+        lin = np.einsum("nij,nj->ni", rt, s.obj_linvel)
+        ang = np.einsum("nij,nj->ni", rt, s.obj_angvel)
+        return pos, rot, lin, ang
+
+    def _tactile_hook(self, ids: np.ndarray, rng: np.random.Generator) -> None:
+        s = self.sim
+        self.tactile[ids] = self.skin.observe(s.obj_pos[ids], s.obj_rot[ids], s.pad_pos[ids], s.pad_rot[ids],
+                                              s.obj_linvel[ids], s.obj_angvel[ids], env_ids=ids, rng=rng)
+
+    def _noisy_q(self, ids=None) -> np.ndarray:
+        r = self.cfg.randomization
+        ids = slice(None) if ids is None else ids
+        q = self.sim.q[ids]
+        if not r.enabled:
+            return q.copy()
+        return q + self.joint_bias[ids] + self.rng.normal(0, r.joint_noise_step, q.shape)
+
+    def _reset_envs(self, ids: np.ndarray) -> None:
+        r, n = self.cfg.randomization, len(ids)
+        for i in ids:
+            q, tgt, pos, quat = self.cache.sample(self.cache_idx[i], self.rng)
+            m, d = self.sim.models[i], self.sim.datas[i]
+            if r.enabled:
+                apply_to_model(m, PDGains(kp=self.rng.uniform(*r.kp_range, 16).tolist(),
+                                          kd=self.rng.uniform(*r.kd_range, 16).tolist()), self.sim.idx.act_hand)
+            reset_data(m, d, q, pos, quat)
+            d.ctrl[self.sim.idx.act_hand] = tgt
+            d.xfrc_applied[:] = 0.0
+            self.target[i] = tgt
+            self.sim.ctrl[i] = tgt
+            self.sim._gather(i)
+        self.joint_bias[ids] = self.rng.normal(0, r.joint_noise_bias, (n, 16)) if r.enabled else 0.0
+        self.action_bias[ids] = self.rng.normal(0, r.action_noise_bias, (n, 16)) if r.enabled else 0.0
+        self.push[ids] = 0.0
+        self.goal[ids, 0] = self.rng.uniform(*self.cfg.goal_range, n)
+        self.q_init[ids] = self.sim.q[ids]
+        if self.skin is not None:
+            self.skin.resample_noise(ids)
+            self._tactile_hook(ids, self.rng)
+        self.q_obs[ids] = self._noisy_q(ids)
+        self.builder.reset(self.q_obs[ids], self.target[ids], self.tactile[ids], goal=self.goal[ids], env_ids=ids)
+        pos = self._pad_frame()[0]
+        self.start_x[ids] = pos[ids, 0]
+        self.ep_max_x[ids] = 0.0
+        self.t[ids] = 0
+        self.ep_return[ids] = 0.0
+        self.ep_reached[ids] = False
+        self.ep_first_reach[ids] = -1
+
+    def _obs(self) -> dict:
+        pos, rot, _, ang = self._pad_frame()
+        s = self.sim
+        rt = np.swapaxes(s.pad_rot, 1, 2)
+        axis = rot[:, :, 2] * (self.obj.start_axis_sign)
+        half = 0.5 * self.length[:, None] * axis
+        tips = np.einsum("nij,nkj->nki", rt, s.tip_pos - s.pad_pos[:, None]).reshape(self.n, 12)
+        quat = np.array([mat_to_quat(R) for R in rot])
+        priv = np.concatenate([pos, self.scale[:, None], self.mass[:, None], self.friction[:, None], self.com,
+                               pos - half, pos + half, finger_forces(s.tau), quat, ang, tips], axis=1)
+        return {"obs": self.builder.actor_obs(), "priv": priv.astype(np.float32),
+                "proprio_hist": self.builder.proprio_history(), "tactile_hist": self.builder.tactile_history()}
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._reset_envs(np.arange(self.n))
+        return self._obs(), {}
+
+    def step(self, action: np.ndarray):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.n, C.NUM_JOINTS):
+            raise ValueError(f"action must have shape {(self.n, C.NUM_JOINTS)} (policy order), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("action contains non-finite values")
+        r = self.cfg.randomization
+        self.target = self.spec.next_target(self.target, self.spec.action_to_can(np.clip(a, -1, 1)))
+        ctrl = self.target
+        if r.enabled:
+            ctrl = ctrl + self.action_bias + self.rng.normal(0, r.action_noise_step, ctrl.shape)
+            # random pushes: two applications per control step (facts 1.5), held as their mean force
+            decay = r.push_decay ** (C.SIM_DT / r.push_decay_interval)
+            for _ in range(2):
+                self.push *= decay
+                new = self.rng.random(self.n) < r.push_prob
+                self.push[new] = self.rng.normal(0, 1, (new.sum(), 3)) * self.mass[new, None] * r.push_scale
+            applied = self.push * (2.0 / C.SUBSTEPS)
+            for i in range(self.n):
+                self.sim.datas[i].xfrc_applied[self.obj_body, :3] = applied[i]
+        ctrl = np.clip(ctrl, C.JOINT_LOWER, C.JOINT_UPPER)
+        self.sim.step(ctrl, post_step=self._tactile_hook if self.skin is not None else None)
+        self.t += 1
+        self.q_obs = self._noisy_q()
+        self.builder.push(self.q_obs, self.target, self.tactile)
+        pos, rot, lin, _ = self._pad_frame()
+        axis = rot[:, :, 2]
+        c = self.cfg
+        dropped = (pos[:, 2] < c.drop_z) | (np.abs(pos[:, 1]) > c.max_offaxis) | (np.abs(pos[:, 0]) > c.max_x)
+        truncated = (self.t >= c.episode_steps) & ~dropped
+        terms = reward_terms(pos, axis, self.length, self.goal, self.sim.q, self.q_init, self.sim.qd, self.sim.tau,
+                             dropped, c.reward)
+        reward = total_reward(terms, c.reward)
+        self.ep_return += reward
+        disp = pos[:, 0] - self.start_x
+        self.ep_max_x = np.maximum(self.ep_max_x, disp)
+        reached = terms["r_goal"] > 0
+        self.ep_first_reach[reached & ~self.ep_reached] = self.t[reached & ~self.ep_reached]
+        self.ep_reached |= reached
+        obs = self._obs()
+        info = {"terms": terms, "disp": disp, "goal_dist": np.sqrt(-terms["r_iht"]), "vel_x": lin[:, 0],
+                "obj_pos": self.sim.obj_pos.copy()}   # world, before any reset
+        done = dropped | truncated
+        if done.any():
+            ids = np.flatnonzero(done)
+            info["final_obs"] = {k: v.copy() for k, v in obs.items()}
+            info["episode"] = {"ids": ids, "return": self.ep_return[ids].copy(), "length": self.t[ids].copy(),
+                               "dropped": dropped[ids].copy(), "disp": disp[ids].copy(),
+                               "max_disp": self.ep_max_x[ids].copy(), "reached": self.ep_reached[ids].copy(),
+                               "first_reach": self.ep_first_reach[ids].copy(),
+                               "goal_dist": info["goal_dist"][ids].copy(),
+                               "goal_disp": self.goal[ids, 0] - self.start_x[ids]}
+            self._reset_envs(ids)
+            obs = self._obs()
+        return obs, reward, dropped, truncated, info
+
+    def close(self) -> None:
+        self.sim.close()

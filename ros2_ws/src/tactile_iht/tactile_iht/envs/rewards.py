@@ -1,0 +1,52 @@
+"""The reward as a dict of named terms (facts 1.9 with the paper's scales), pure numpy.
+
+Every input is per env, in the reskin_pad frame (x = translation direction) and SI units.
+Term values are unscaled; ``total = sum(scale_k * term_k)``. Where this differs from the release:
+the object's end points use the *scaled* length; r_force uses finger forces normalized by the
+largest possible |sum of 4 joint torques| (4 x 0.7 N*m), so its 500 weight is commensurate; a
+one-time drop penalty is added (rl_feasibility.md).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import RewardConfig
+
+TAU_FINGER_MAX = 4 * 0.7   # N*m: the largest |sum of one finger's joint torques|
+
+
+def finger_forces(tau: np.ndarray) -> np.ndarray:
+    """(N, 16) joint torques, CAN order -> (N, 4) |sum per finger| / (4 * 0.7), in [0, 1]."""
+    return np.abs(tau.reshape(-1, 4, 4).sum(-1)) / TAU_FINGER_MAX
+
+
+def reward_terms(obj_pos: np.ndarray, obj_axis: np.ndarray, length: np.ndarray, goal: np.ndarray,
+                 q: np.ndarray, q_init: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+                 dropped: np.ndarray, cfg: RewardConfig) -> dict[str, np.ndarray]:
+    """obj_pos (N, 3) m, obj_axis (N, 3) unit object long axis, length (N,) scaled object length m,
+    goal (N, 3) m, q/q_init/qd/tau (N, 16), dropped (N,) bool (terminated by a drop this step).
+    Returns {name: (N,) float64}, unscaled."""
+    d2 = ((obj_pos - goal) ** 2).sum(-1)
+    ends = obj_axis * length[:, None]          # end1 - end2
+    ff = finger_forces(tau)
+    return {
+        "r_iht": -d2,
+        "r_rotp": -(ends[:, 1] ** 2 + ends[:, 2] ** 2),
+        "r_goal": (d2 < cfg.goal_eps_sq).astype(np.float64),
+        "r_drop": np.clip(obj_pos[:, 2] - cfg.drop_height, -1.0, 0.0),
+        "r_pose": ((q - q_init) ** 2).sum(-1),
+        "r_work": ((np.abs(tau) * np.abs(qd)).sum(-1)) ** 2,
+        "r_torque": (tau ** 2).sum(-1),
+        "r_force": -np.minimum(ff.var(-1, ddof=1), 1.0),
+        "r_drop_terminal": dropped.astype(np.float64),
+    }
+
+
+def scales(cfg: RewardConfig) -> dict[str, float]:
+    return {"r_iht": cfg.iht, "r_rotp": cfg.rotp, "r_goal": cfg.goal, "r_drop": cfg.drop, "r_pose": cfg.pose,
+            "r_work": cfg.work, "r_torque": cfg.torque, "r_force": cfg.force, "r_drop_terminal": cfg.drop_terminal}
+
+
+def total_reward(terms: dict[str, np.ndarray], cfg: RewardConfig) -> np.ndarray:
+    s = scales(cfg)
+    return sum(s[k] * v for k, v in terms.items())

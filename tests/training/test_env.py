@@ -1,0 +1,123 @@
+"""The vectorized environment: shapes and finiteness, named reward terms against hand values,
+termination vs truncation, bad configuration, and that the deployment runtime builds exactly the
+training env's observation for a recorded sequence."""
+import numpy as np
+import pytest
+
+from tactile_iht import constants as C
+from tactile_iht.envs.config import EnvConfig, RewardConfig
+from tactile_iht.envs.grasps import GraspCache
+from tactile_iht.envs.iht_env import PRIV_DIM, IHTEnv
+from tactile_iht.envs.rewards import reward_terms, total_reward
+from tactile_iht.policy import PolicyRuntime, make_test_checkpoint
+
+
+@pytest.mark.parametrize("obj", ["cylinder_train", "cylinder", "hammer", "screwdriver", "bottle"])
+def test_reset_and_step_are_finite(obj):
+    env = IHTEnv(EnvConfig(num_envs=2, object=obj, tactile=True, n_points=200))
+    obs, _ = env.reset(seed=1)
+    for _ in range(3):
+        obs, r, term, trunc, info = env.step(np.random.default_rng(0).uniform(-1, 1, (2, 16)))
+    assert obs["obs"].shape == (2, 99) and obs["priv"].shape == (2, PRIV_DIM)
+    assert obs["proprio_hist"].shape == (2, 30, 32) and obs["tactile_hist"].shape == (2, 30, 48)
+    assert all(np.all(np.isfinite(v)) for v in obs.values()) and np.all(np.isfinite(r))
+    assert set(info["terms"]) == {"r_iht", "r_rotp", "r_goal", "r_drop", "r_pose", "r_work", "r_torque", "r_force",
+                                  "r_drop_terminal"}
+    assert env.action_space.shape == (2, 16)
+    assert set(np.unique(obs["tactile_hist"])) <= {-1.0, 0.0, 1.0}
+    env.close()
+
+
+def test_reward_terms_hand_computed():
+    cfg = RewardConfig()
+    pos = np.array([[0.01, 0.0, 0.03]])
+    goal = np.array([[0.05, 0.0, 0.03]])
+    axis = np.array([[np.cos(0.1), np.sin(0.1), 0.0]])
+    q = np.zeros((1, 16)); q[0, 0] = 0.2
+    tau = np.zeros((1, 16)); tau[0, :4] = 0.7; tau[0, 4] = 0.7   # index |sum| = 2.8 -> 1; middle 0.7 -> 0.25
+    qd = np.zeros((1, 16)); qd[0, 0] = 2.0
+    t = reward_terms(pos, axis, np.array([0.27]), goal, q, np.zeros((1, 16)), qd, tau, np.array([False]), cfg)
+    assert t["r_iht"][0] == pytest.approx(-0.04 ** 2)
+    assert t["r_goal"][0] == 0.0
+    assert t["r_rotp"][0] == pytest.approx(-(0.27 * np.sin(0.1)) ** 2)
+    assert t["r_drop"][0] == 0.0
+    assert t["r_pose"][0] == pytest.approx(0.04)
+    assert t["r_work"][0] == pytest.approx((0.7 * 2.0) ** 2)
+    assert t["r_torque"][0] == pytest.approx(5 * 0.49)
+    assert t["r_force"][0] == pytest.approx(-np.var([1.0, 0.25, 0.0, 0.0], ddof=1))
+    tot = (700 * -0.0016 + 500 * t["r_rotp"][0] - 0.3 * 0.04 - 2.0 * 1.96 - 0.1 * 2.45 + 500 * t["r_force"][0])
+    assert total_reward(t, cfg)[0] == pytest.approx(tot)
+    near = reward_terms(goal + 0.01, axis, np.array([0.27]), goal, q, q, qd, tau, np.array([True]), cfg)
+    assert near["r_goal"][0] == 1.0 and near["r_drop_terminal"][0] == 1.0
+    low = reward_terms(np.array([[0.0, 0.0, -0.03]]), axis, np.array([0.27]), goal, q, q, qd, tau, np.array([False]), cfg)
+    assert low["r_drop"][0] == pytest.approx(-0.02)
+
+
+def test_drop_terminates_and_timeout_truncates():
+    env = IHTEnv(EnvConfig(num_envs=2, tactile=False, episode_steps=3))
+    env.reset(seed=0)
+    d = env.sim.datas[0]
+    d.qpos[env.sim.idx.obj_qpos + 2] -= 0.2        # env 0's object far below the pad
+    _, r, term, trunc, info = env.step(np.zeros((2, 16)))
+    assert term.tolist() == [True, False] and not trunc.any()
+    assert info["episode"]["dropped"].tolist() == [True]
+    assert r[0] < r[1] - 400                        # the one-time drop penalty
+    for _ in range(2):
+        _, _, term, trunc, info = env.step(np.zeros((2, 16)))
+    assert trunc[1] and not term[1] and "final_obs" in info
+    env.close()
+
+
+@pytest.mark.parametrize("kw,msg", [({"object": "banana"}, "unknown object"), ({"modality": "rgb"}, "modality"),
+                                    ({"tilt_deg": 60.0}, "tilt_deg"), ({"num_envs": 0}, "num_envs")])
+def test_bad_config(kw, msg):
+    with pytest.raises(ValueError, match=msg):
+        IHTEnv(EnvConfig(**kw))
+
+
+def test_bad_action_shape():
+    env = IHTEnv(EnvConfig(num_envs=2, tactile=False))
+    env.reset()
+    with pytest.raises(ValueError, match="action must have shape"):
+        env.step(np.zeros((3, 16)))
+    env.close()
+
+
+def test_shipped_grasp_caches_load():
+    for obj in ("cylinder_train", "cylinder", "hammer", "screwdriver", "bottle"):
+        c = GraspCache.load(obj)
+        assert c.hand_q.shape[-1] == 16 and c.hand_q.shape[1] >= 8 and np.all(np.isfinite(c.hand_q))
+        assert np.all(c.hand_q >= C.JOINT_LOWER - 0.05) and np.all(c.hand_q <= C.JOINT_UPPER + 0.05)
+    assert len(GraspCache.load("cylinder_train").scales) == 24
+
+
+def test_runtime_observation_equals_training_env(tmp_path):
+    """Drive the env with the deployment runtime on the env's own (noisy) readings: at every step
+    the runtime's observation, histories, targets and actions equal the env's."""
+    rt = PolicyRuntime.from_checkpoint(make_test_checkpoint(tmp_path / "s.pt", modality="u3_axis"))
+    env = IHTEnv(EnvConfig(num_envs=1, tactile=True, modality="u3_axis", n_points=300, seed=3))
+    obs, _ = env.reset(seed=3)
+    rt.set_goal(env.goal[0])
+    rt.reset(env.q_obs[0], env.tactile[0], target=env.target[0])
+    for t in range(12):
+        if t:
+            rt.observe(env.q_obs[0], env.tactile[0])
+        assert np.allclose(rt.builder.actor_obs(), obs["obs"], atol=1e-6)
+        assert np.allclose(rt.builder.proprio, obs["proprio_hist"], atol=1e-6)
+        assert np.array_equal(rt.builder.tactile, obs["tactile_hist"])
+        res = rt.act()
+        obs, _, term, trunc, _ = env.step(C.can_to_policy(res.action)[None])
+        assert not (term.any() or trunc.any())
+        assert np.allclose(env.target[0], res.target)
+    env.close()
+
+
+def test_backend_selection():
+    from tactile_iht.envs.warp_backend import WarpUnavailable, make_env
+    with pytest.raises(ValueError, match="unknown backend"):
+        make_env(EnvConfig(num_envs=1), backend="tpu")
+    with pytest.raises(WarpUnavailable, match="backend='cpu'"):
+        make_env(EnvConfig(num_envs=1), backend="warp")
+    env = make_env(EnvConfig(num_envs=1, tactile=False))
+    assert isinstance(env, IHTEnv)
+    env.close()

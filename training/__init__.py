@@ -1,0 +1,1 @@
+"""Offline training: stage 1 PPO teacher, stage 2 tactile/proprio students, evaluation."""
