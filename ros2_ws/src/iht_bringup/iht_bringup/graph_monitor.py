@@ -6,6 +6,7 @@ Runs its own executor in a background thread so callers stay free to supervise p
 """
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from collections import defaultdict
@@ -16,11 +17,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, cloud_fields, seconds_from_stamp
+from rclpy.serialization import deserialize_message
+from tactile_iht.rosutil import COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, cloud_fields
+
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
 
 TOPICS = {
     C.TOPIC_JOINT_STATES: (JointState, SENSOR_QOS),
@@ -40,10 +45,11 @@ SIGN_TOPICS = (C.TOPIC_RESKIN_TACTILE, "/sim/reskin/model_tactile")
 class GraphMonitor:
     """Start with :meth:`start`, read the arrays any time, :meth:`stop` at the end.
 
+    keep_joints: store /allegro/joint_states content (about 0.1 MB/s; the supervisor does not).
     keep_tactile: also store every sign array (/reskin/tactile, /sim/reskin/model_tactile) and raw
     field (/reskin/raw, bx by bz) as (stamp, (16, 3))."""
 
-    def __init__(self, name: str = "graph_monitor", keep_tactile: bool = False) -> None:
+    def __init__(self, name: str = "graph_monitor", keep_tactile: bool = False, keep_joints: bool = True) -> None:
         self._own_context = not rclpy.ok()
         if self._own_context:
             # No rclpy signal handlers: the supervisor's Ctrl-C must reach Python as
@@ -54,13 +60,19 @@ class GraphMonitor:
         self.lock = threading.Lock()
         self.recv: dict[str, list[float]] = defaultdict(list)
         self.stamps: dict[str, list[float]] = defaultdict(list)
-        self.poses: list[tuple[float, float, float, float]] = []  # (stamp, x, y, z)
-        self.tactile: dict[str, list[tuple[float, np.ndarray]]] = defaultdict(list)  # topic -> (stamp, (16, 3))
-        self.cmds: list[tuple[float, np.ndarray]] = []            # (stamp, positions in message order)
+        self._raw: dict[str, list[tuple[float, bytes]]] = defaultdict(list)
+        self._keep = {C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION}
+        if keep_joints:
+            self._keep.add(C.TOPIC_JOINT_STATES)
+        if keep_tactile:
+            self._keep |= {C.TOPIC_RESKIN_RAW, *SIGN_TOPICS}
         self.diagnostics: dict[str, dict[str, str]] = {}
-        self.keep_tactile = keep_tactile
         for topic, (mtype, qos) in TOPICS.items():
-            self.node.create_subscription(mtype, topic, lambda m, t=topic: self._on(t, m), qos)
+            # Deep queues: a listener on a busy machine falls behind in bursts; counting rates
+            # must not turn that into drops (same reliability as the contract, so QoS-compatible).
+            deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=qos.reliability,
+                              durability=qos.durability)
+            self.node.create_subscription(mtype, topic, lambda m, t=topic: self._on(t, m), deep, raw=True)
         self._exec = SingleThreadedExecutor()
         self._exec.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -70,29 +82,53 @@ class GraphMonitor:
         while self._running and rclpy.ok():
             self._exec.spin_once(timeout_sec=0.05)
 
-    def _on(self, topic: str, msg) -> None:
+    def _on(self, topic: str, data: bytes) -> None:
+        """Raw (serialized) callback: the stamp is read straight from the CDR bytes (every topic
+        here starts with a stamp: header.stamp or Clock.clock, after the 4-byte encapsulation),
+        content is kept as bytes and decoded on demand, so a busy machine does not make this
+        listener drop what it is counting."""
         now = time.monotonic()
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        t = sec + 1e-9 * nsec
         with self.lock:
             self.recv[topic].append(now)
-            if topic == C.TOPIC_CLOCK:
-                self.stamps[topic].append(seconds_from_stamp(msg.clock))
-                return
-            if topic == C.TOPIC_DIAGNOSTICS:
-                for st in msg.status:
-                    self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values} | {"_message": st.message,
-                                                                                          "_level": str(st.level)}
-                return
-            t = seconds_from_stamp(msg.header.stamp)
             self.stamps[topic].append(t)
-            if topic == C.TOPIC_OBJECT_POSE:
-                p = msg.pose.position
-                self.poses.append((t, p.x, p.y, p.z))
-            elif topic == C.TOPIC_JOINT_CMD:
-                self.cmds.append((t, np.asarray(msg.position)))
-            elif topic in SIGN_TOPICS and self.keep_tactile:
-                self.tactile[topic].append((t, cloud_fields(msg, ("sx", "sy", "sz"))))
-            elif topic == C.TOPIC_RESKIN_RAW and self.keep_tactile:
-                self.tactile[topic].append((t, cloud_fields(msg, ("bx", "by", "bz"))))
+            if topic in self._keep:
+                self._raw[topic].append((t, data))
+        if topic == C.TOPIC_DIAGNOSTICS:
+            msg = deserialize_message(data, DiagnosticArray)
+            with self.lock:
+                for st in msg.status:
+                    self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values} | {
+                        "_message": st.message, "_level": str(st.level)}
+
+    def _decoded(self, topic: str, fn):
+        with self.lock:
+            items = list(self._raw.get(topic, ()))
+        mtype = TOPICS[topic][0]
+        return [(t, fn(deserialize_message(d, mtype))) for t, d in items]
+
+    @property
+    def cmds(self) -> list[tuple[float, np.ndarray]]:
+        """/allegro/joint_cmd: (stamp, positions in message order)."""
+        return self._decoded(C.TOPIC_JOINT_CMD, lambda m: np.asarray(m.position))
+
+    @property
+    def actions(self) -> list[tuple[float, np.ndarray]]:
+        """/policy/action: (stamp, raw action in message order, CAN names)."""
+        return self._decoded(C.TOPIC_POLICY_ACTION, lambda m: np.asarray(m.position))
+
+    @property
+    def joints(self) -> list[tuple[float, np.ndarray]]:
+        """/allegro/joint_states: (stamp, positions in message order)."""
+        return self._decoded(C.TOPIC_JOINT_STATES, lambda m: np.asarray(m.position))
+
+    @property
+    def tactile(self) -> dict[str, list[tuple[float, np.ndarray]]]:
+        """Sign topics -> (stamp, (16, 3) sx sy sz); /reskin/raw -> (stamp, (16, 3) bx by bz)."""
+        out = {t: self._decoded(t, lambda m: cloud_fields(m, ("sx", "sy", "sz"))) for t in SIGN_TOPICS}
+        out[C.TOPIC_RESKIN_RAW] = self._decoded(C.TOPIC_RESKIN_RAW, lambda m: cloud_fields(m, ("bx", "by", "bz")))
+        return out
 
     def start(self) -> "GraphMonitor":
         self._running = True
@@ -127,5 +163,5 @@ class GraphMonitor:
 
     def pose_array(self) -> np.ndarray:
         """(n, 4): stamp s, x, y, z m (world)."""
-        with self.lock:
-            return np.asarray(self.poses, dtype=np.float64).reshape(-1, 4)
+        rows = self._decoded(C.TOPIC_OBJECT_POSE, lambda m: (m.pose.position.x, m.pose.position.y, m.pose.position.z))
+        return np.asarray([(t, *p) for t, p in rows], dtype=np.float64).reshape(-1, 4)

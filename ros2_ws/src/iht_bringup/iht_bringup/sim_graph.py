@@ -161,10 +161,15 @@ def run(a: argparse.Namespace, echo=print) -> int:
     from tactile_iht import constants as C
     from tactile_iht.sim.objects import get_object
     get_object(a.object)  # unknown objects fail here, before anything starts
+    if not a.checkpoint:
+        from translation_policy.ramp import default_checkpoint_path
+        if not default_checkpoint_path().is_file():
+            raise FileNotFoundError(f"the packaged policy {default_checkpoint_path()} is not there yet; "
+                                    "pass --checkpoint PATH (tactile_iht.policy.make_test_checkpoint makes a test one)")
     out = Path(a.out) if a.out else Path("runs") / "sim_graph" / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     out.mkdir(parents=True, exist_ok=True)
     procs = make_graph(a, out)
-    monitor = GraphMonitor("sim_graph_supervisor").start()
+    monitor = GraphMonitor("sim_graph_supervisor", keep_joints=False).start()
     sup = Supervisor(procs, out / "logs", echo=echo)
     code, reason, t_run0 = 0, "", None
     t_wall0 = time.monotonic()

@@ -24,7 +24,8 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
 from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, check_unknown_parameters, cloud_fields,
-                                 declare_config, joint_state_msg, joint_vector, seconds_from_stamp)
+                                 declare_config, joint_state_msg, joint_vector, seconds_from_stamp,
+                                 stamp_from_seconds)
 from tactile_iht.tactile.skin import MODALITY_HAS_TACTILE
 
 from .ramp import Ramp, default_checkpoint_path
@@ -67,14 +68,18 @@ class PolicyNodeConfig:
             raise ValueError(f"history must be >= 0 (0 = the checkpoint's), got {self.history}")
 
 
+class NoDefaultCheckpoint(ValueError):
+    """No checkpoint parameter and no packaged default: the node idles and says so."""
+
+
 def load_runtime(cfg: PolicyNodeConfig):
     """The runtime for cfg.checkpoint (or the packaged default), checked against cfg. Raises
     ValueError naming the problem (missing/corrupt file, modality/history/rate mismatch)."""
     from tactile_iht.policy import PolicyRuntime
     path = Path(cfg.checkpoint) if cfg.checkpoint else default_checkpoint_path()
     if not cfg.checkpoint and not path.is_file():
-        raise ValueError(f"no checkpoint given and the packaged default {path} does not exist; "
-                         "pass -p checkpoint:=/path/to/policy.pt")
+        raise NoDefaultCheckpoint(f"no checkpoint given and the packaged default {path} does not exist; "
+                                  "pass -p checkpoint:=/path/to/policy.pt")
     rt = PolicyRuntime.from_checkpoint(path)  # CheckpointError is a ValueError
     try:
         rt.check_compatible(modality=cfg.modality or None, history=int(cfg.history) or None)
@@ -92,12 +97,20 @@ class PolicyNode(Node):
         check_unknown_parameters(self)
         import torch
         torch.set_num_threads(1)  # one small MLP: extra threads only fight the sim for the cores
-        self.rt, self.ckpt_path = load_runtime(self.cfg)
+        self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
+        try:
+            self.rt, self.ckpt_path = load_runtime(self.cfg)
+        except NoDefaultCheckpoint as e:
+            # Like a driver without its device: stay up, command nothing, report why (an explicit
+            # checkpoint that is missing or wrong stops the node instead).
+            self.rt, self.ticks, self.missing = None, [], str(e)
+            self.get_logger().error(f"{e}; not commanding the hand")
+            self.create_timer(1.0, self._diagnostics_idle)
+            return
         self.needs_tactile = MODALITY_HAS_TACTILE[self.rt.modality]
         self.pub_cmd = self.create_publisher(JointState, C.TOPIC_JOINT_CMD, COMMAND_QOS)
         self.pub_act = self.create_publisher(JointState, C.TOPIC_POLICY_ACTION, SENSOR_QOS)
         self.pub_z = self.create_publisher(JointState, C.TOPIC_POLICY_EXTRINSICS, SENSOR_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
         self.create_subscription(JointState, C.TOPIC_JOINT_STATES, self._on_joints, SENSOR_QOS)
         self.create_subscription(PointCloud2, self.cfg.tactile_topic, self._on_tactile, SENSOR_QOS)
         self.q: np.ndarray | None = None
@@ -111,7 +124,11 @@ class PolicyNode(Node):
         self.holds = {"stale": 0, "nonfinite": 0}
         self.hold_reason = ""
         self.ticks: list[tuple] = []  # (wall tick, step ms, tick->publish ms, joint age s, tactile age s, held)
-        self.create_timer(1.0 / self.cfg.rate_hz, self._tick)
+        # The loop runs once per 1/rate boundary of the node's clock (sim time under use_sim_time).
+        # The boundary is checked on every joint state (300 Hz) and by a timer at the rate, so a
+        # tick late by the executor is run at the next chance rather than skipped by the timer.
+        self.last_k = -1
+        self.create_timer(1.0 / self.cfg.rate_hz, self._maybe_tick)
         self.create_timer(1.0, self._diagnostics)
         self.get_logger().info(f"policy_node: {self.ckpt_path} ({self.rt.modality}, history {self.rt.spec.history}), "
                                f"{self.cfg.rate_hz} Hz, ramp {self.cfg.ramp_s} s")
@@ -128,6 +145,7 @@ class PolicyNode(Node):
             self.names_checked = True
         self.q = joint_vector(msg, "position", self.rt.spec.joint_names)
         self.q_t = seconds_from_stamp(msg.header.stamp)
+        self._maybe_tick()
 
     def _on_tactile(self, msg: PointCloud2) -> None:
         try:
@@ -143,11 +161,17 @@ class PolicyNode(Node):
     def _publish_cmd(self, stamp, target: np.ndarray) -> None:
         self.pub_cmd.publish(joint_state_msg(stamp, target))
 
-    def _tick(self) -> None:
+    def _maybe_tick(self) -> None:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        k = int(np.floor(now * self.cfg.rate_hz + 1e-6))
+        if k > self.last_k:
+            self.last_k = k
+            self._tick(now)
+
+    def _tick(self, now: float) -> None:
+        """One control step at node time `now` (s); commands are stamped with it."""
         w0 = time.perf_counter()
-        now_msg = self.get_clock().now()
-        now = now_msg.nanoseconds * 1e-9
-        stamp = now_msg.to_msg()
+        stamp = stamp_from_seconds(now)
         age_q, age_t = now - self.q_t, (now - self.tac_t) if self.needs_tactile else 0.0
         fresh = age_q <= self.cfg.stale_s and age_t <= self.cfg.stale_s
         held = False
@@ -211,8 +235,14 @@ class PolicyNode(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(msg)
 
+    def _diagnostics_idle(self) -> None:
+        st = DiagnosticStatus(name="policy_node: policy", level=DiagnosticStatus.ERROR, message=self.missing)
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
+
     def close(self) -> None:
-        if self.cfg.stats_path:
+        if self.cfg.stats_path and self.rt is not None:
             keys = ("wall_s", "step_ms", "tick_to_cmd_ms", "joint_age_s", "tactile_age_s", "held")
             data = {k: [float(t[i]) for t in self.ticks] for i, k in enumerate(keys)}
             data["holds"] = self.holds

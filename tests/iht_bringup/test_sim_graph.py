@@ -1,0 +1,163 @@
+"""The simulated graph in separate processes: contract rates, the policy acting on the simulated
+hand, the raw path through binarizer_node, clean shutdown; the sim_graph command end to end; bad
+input."""
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from iht_bringup.graph import sim_graph
+from iht_bringup.graph_monitor import GraphMonitor
+from iht_bringup.sim_graph import Supervisor
+from sim_bridge.sim_node import TOPIC_MODEL_SIGNS
+from tactile_iht import constants as C
+from tactile_iht.policy import make_test_checkpoint
+from tactile_iht.tactile.binarizer import Binarizer
+
+RATES = {C.TOPIC_JOINT_STATES: 300.0, C.TOPIC_RESKIN_RAW: 78.0, C.TOPIC_RESKIN_TACTILE: 78.0,
+         C.TOPIC_OBJECT_POSE: 240.0, C.TOPIC_CLOCK: 300.0, C.TOPIC_JOINT_CMD: 20.0,
+         C.TOPIC_POLICY_ACTION: 20.0, C.TOPIC_POLICY_EXTRINSICS: 20.0}
+WINDOW_S = 10.0
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    # Until the trained policy is packaged, a checkpoint of the right format with random weights.
+    return make_test_checkpoint(tmp_path_factory.mktemp("ck") / "test_s3.pt")
+
+
+STEADY = 0.2 * np.where(np.arange(16) % 2 == 0, 1.0, -1.0)   # policy order: +-0.2 per joint
+
+
+@pytest.fixture(scope="module")
+def steady_ckpt(ckpt, tmp_path_factory):
+    """The test checkpoint with its action head set to a constant action (STEADY): random weights
+    barely move the hand, and a known action makes "the policy acts" checkable."""
+    raw = torch.load(ckpt, weights_only=True)
+    raw["state_dict"]["control.mu.weight"].zero_()
+    raw["state_dict"]["control.mu.bias"].copy_(torch.as_tensor(STEADY))
+    path = tmp_path_factory.mktemp("ck") / "steady_s3.pt"
+    torch.save(raw, path)
+    return path
+
+
+@pytest.mark.slow
+def test_raw_sim_graph_rates_policy_and_clean_shutdown(steady_ckpt, tmp_path):
+    # Half real time: this 2-core machine is shared, and with every node on /clock the graph's
+    # rates are the same at any real-time factor (the benchmark measures real time).
+    procs = sim_graph("raw", sim={"real_time_factor": 0.5},
+                      policy={"checkpoint": str(steady_ckpt), "ramp_s": 1.0, "settle_s": 0.2})
+    assert [p.name for p in procs] == ["sim_node", "binarizer_node", "policy_node"]
+    mon = GraphMonitor("test_graph_monitor", keep_tactile=True).start()
+    sup = Supervisor(procs, tmp_path / "logs")
+    try:
+        sup.start()
+        t_end = time.monotonic() + 60
+        while mon.count(C.TOPIC_POLICY_ACTION) < 5:
+            assert time.monotonic() < t_end, "the policy never acted:\n" + (tmp_path / "logs/policy_node.log").read_text()
+            sup.check()
+            time.sleep(0.1)
+        # A window of WINDOW_S seconds of sim time, starting 0.5 s after the policy's first action.
+        t0 = mon.stamps[C.TOPIC_POLICY_ACTION][0] + 0.5
+        w0 = time.monotonic()
+        while mon.sim_time() < t0 + WINDOW_S + 0.3:
+            assert time.monotonic() < w0 + 150, "sim time stalled"
+            sup.check()
+            time.sleep(0.1)
+        w1 = time.monotonic()
+    finally:
+        codes = sup.stop()
+        mon.stop()
+    assert codes == {"sim_node": 0, "binarizer_node": 0, "policy_node": 0}, codes
+    for r in sup.running:
+        assert "Traceback" not in r.log_path.read_text(), r.log_path.read_text()
+    # Every topic at its rate within 5 %, counted by header stamp over the sim-time window (the
+    # graph's clock: every node runs on /clock). The wall-clock rates are printed: they equal these
+    # when the machine keeps up with real time (benchmarks/graph_latency.py measures that).
+    rates = {t: mon.rate(t, t0, t0 + WINDOW_S) for t in RATES}
+    bad = {t: round(r, 1) for t, r in rates.items() if abs(r - RATES[t]) > 0.05 * RATES[t]}
+    assert not bad, f"rates off by more than 5 %: {bad} (all: {rates})"
+    rtf = WINDOW_S / max(w1 - w0, 1e-9)
+    print("wall-clock rates (Hz):", {t: round(mon.rate(t, w0, w1, clock="recv"), 1) for t in RATES},
+          f"real-time factor achieved about {rtf:.2f}")
+    # The policy acts on the simulated hand: each command is the previous one plus
+    # action_scale * the published action (the integrator), and the measured joints follow.
+    from tactile_iht.policy import PolicyRuntime
+    spec = PolicyRuntime.from_checkpoint(steady_ckpt).spec
+    acts = {round(t, 6): a for t, a in mon.actions}
+    cmd_t = np.array([t for t, _ in mon.cmds])
+    cmd = np.array([c for _, c in mon.cmds])
+    a_can = spec.action_to_can(STEADY)
+    k = [i for i in range(1, len(cmd)) if round(cmd_t[i], 6) in acts]
+    assert len(k) > 150
+    for i in k[:50]:
+        np.testing.assert_allclose(acts[round(cmd_t[i], 6)], a_can, atol=1e-6)
+    expect = np.clip(cmd[np.array(k) - 1] + spec.action_scale * a_can, spec.limits()[0], spec.limits()[1])
+    ok = np.mean(np.all(np.abs(cmd[k] - expect) < 1e-6, axis=1))
+    assert ok >= 0.95, ok   # (a tick lost on the best-effort path may break one pair)
+    q_t = np.array([t for t, _ in mon.joints])
+    q = np.array([p for _, p in mon.joints])
+    run = np.array(k[:40])  # the first 2 s, before targets reach the joint limits
+    lagged = q[np.clip(np.searchsorted(q_t, cmd_t[run] + 0.3), 0, len(q) - 1)]   # measured 0.3 s later
+    start = q[np.searchsorted(q_t, cmd_t[run[0]])]
+    moved = np.sign(lagged - start) == np.sign(a_can)
+    assert moved.mean() >= 0.75, moved   # most joints moved the way the policy drives them (contacts may block some)
+    # Raw path: binarizer_node is the core binarizer applied to /reskin/raw, one output per input ...
+    raw = dict(mon.tactile[C.TOPIC_RESKIN_RAW])
+    out = dict(mon.tactile[C.TOPIC_RESKIN_TACTILE])
+    model = dict(mon.tactile[TOPIC_MODEL_SIGNS])
+    assert set(out) <= set(raw)
+    b, same, n = Binarizer(), 0, 0
+    for t in sorted(raw):
+        o = b.update(raw[t])
+        if o is not None and t in out:
+            n += 1
+            same += int(np.array_equal(o, out[t]))
+    assert n > 500 and same / n >= 0.9, (same, n)
+    # ... and its agreement with the skin model's signs (a change detector against a state
+    # model, see tactile/field_model.py: normal contact agrees best).
+    common = sorted(set(out) & set(model))
+    agree = np.mean([out[t] == model[t] for t in common], axis=(0, 1))
+    print(f"raw-mode agreement binarizer vs skin model (x, y, z): {np.round(agree, 3).tolist()} over {len(common)} samples")
+    assert len(common) > 500
+    assert agree[2] >= 0.5, agree
+
+
+def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "iht_bringup.sim_graph", "--checkpoint", str(ckpt), "--episode-s", "2",
+                        "--out", str(out), "--param", "policy_node.ramp_s:=0.5", "--param", "policy_node.settle_s:=0.0"],
+                       capture_output=True, text=True, timeout=120)
+    text = r.stdout + r.stderr
+    assert r.returncode == 0, text
+    assert "object displacement along the translation axis (world +y)" in text
+    assert "exit codes: sim_node=0, policy_node=0" in text
+    s = json.loads((out / "summary.json").read_text())
+    assert s["policy_time_s"] >= 1.9
+    assert s["displacement_m"] == pytest.approx(s["end_pos"][1] - s["start_pos"][1])
+    assert (out / "logs" / "sim_node.log").exists()
+
+
+def test_sim_graph_bad_input(tmp_path, capsys):
+    from iht_bringup.sim_graph import main
+    out = ["--out", str(tmp_path / "o")]
+    assert main(["--object", "teapot", *out]) == 2
+    assert "unknown object 'teapot'" in capsys.readouterr().err
+    assert main(["--param", "planner_node.speed:=1", *out]) == 2
+    assert "unknown node(s) ['planner_node']" in capsys.readouterr().err
+    assert main(["--param", "policy_node.ramp_s=1", *out]) == 2
+    assert "node_name.parameter:=value" in capsys.readouterr().err
+
+
+def test_a_node_that_dies_stops_the_graph_with_its_reason(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "iht_bringup.sim_graph", "--out", str(tmp_path / "o"),
+                        "--checkpoint", str(tmp_path / "missing.pt"), "--duration", "30"],
+                       capture_output=True, text=True, timeout=120)
+    text = r.stdout + r.stderr
+    assert r.returncode == 1, text
+    assert "policy_node exited with code 2" in text and "policy checkpoint not found" in text, text
+    assert "sim_node=0" in text, text   # the survivors were stopped cleanly
