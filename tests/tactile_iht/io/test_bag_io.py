@@ -5,15 +5,13 @@ import os
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
 from tactile_iht import constants as C
-from tactile_iht.io import (BagCorruptError, BagWriter, MissingTopicError, UnknownTypeError, qos_dict,
-                            read_bag)
+from tactile_iht.io import BagCorruptError, BagWriter, MissingTopicError, UnknownTypeError, read_bag
 from tactile_iht.io import synth
 from tactile_iht.io.types import TOPIC_TYPES, typestore
 

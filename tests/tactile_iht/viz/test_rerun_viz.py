@@ -3,10 +3,8 @@ on the scalar entities (read back with `rerun rrd print`), the local server bind
 only, and a headless render of the recording is not blank."""
 import ctypes.util
 import glob
-import os
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -50,11 +48,12 @@ def test_logger_needs_a_destination():
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
     d = tmp_path_factory.mktemp("viz")
-    os.environ["HOME"] = str(d)
-    counts = synth.write_synthetic_bag(d / "bag", duration_s=2.0)
-    logger = RerunLogger(rrd_path=d / "bag.rrd")
-    logged = log_bag(d / "bag", logger, hand_hz=30.0)
-    logger.close()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HOME", str(d))
+        counts = synth.write_synthetic_bag(d / "bag", duration_s=2.0)
+        logger = RerunLogger(rrd_path=d / "bag.rrd")
+        logged = log_bag(d / "bag", logger, hand_hz=30.0)
+        logger.close()
     return d / "bag.rrd", counts, logged
 
 
