@@ -46,12 +46,12 @@ def make_rollout(name="r", policy="A", scale=0.0, z_centre=0.0, z_sigma=0.1, suc
                    z_hat=cluster(len(t_z), z_centre, z_sigma, seed), t_z=t_z, success=success)
 
 
-@pytest.fixture
-def write_bag():
-    """write_bag(path, rollout, joint_rate_div=1, shuffle_names=False, drop=(), custom=None,
-    translation=0.05): a rosbag2 (MCAP) directory written with rosbags' Writer, with
-    /allegro/joint_states, /policy/extrinsics and /object/pose (object moving +y by
-    ``translation`` m over the rollout)."""
+def bag_writer():
+    """write(path, rollout, shuffle_names=False, drop=(), custom=None, translation=0.05, names=None):
+    a rosbag2 (MCAP) directory written with rosbags' Writer, with /allegro/joint_states,
+    /policy/extrinsics and /object/pose (object moving +y by ``translation`` m over the rollout).
+    shuffle_names: every other joint-state message in another joint order; drop: any of "joints",
+    "z", "pose"; custom: metadata custom_data; names: the 16 joint names to write."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -98,3 +98,9 @@ def write_bag():
         return path
 
     return write
+
+
+@pytest.fixture
+def write_bag():
+    """The :func:`bag_writer` function."""
+    return bag_writer()

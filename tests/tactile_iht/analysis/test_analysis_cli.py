@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 import yaml
-from conftest import SPREAD_PER_SCALE, make_rollout
+from conftest import SPREAD_PER_SCALE, bag_writer, make_rollout
 
 from tactile_iht.analysis import InputError, load_rollout_npz, save_rollout
 from tactile_iht.analysis.cli import main
@@ -22,9 +22,9 @@ def read_csv(path):
 
 
 @pytest.fixture(scope="module")
-def recordings(tmp_path_factory, request):
-    """Six bags and a manifest; labels partly in the manifest, partly in the bags' custom_data."""
-    write_bag = request.getfixturevalue("write_bag_module")
+def recordings(tmp_path_factory):
+    """Eight bags and a manifest; labels partly in the manifest, partly in the bags' custom_data."""
+    write_bag = bag_writer()
     d = tmp_path_factory.mktemp("runs")
     entries = []
     for i in range(2):
@@ -53,11 +53,6 @@ def recordings(tmp_path_factory, request):
     return d, manifest
 
 
-@pytest.fixture(scope="module")
-def write_bag_module():
-    # The conftest fixture is function-scoped; build the same writer once for the module.
-    from conftest import write_bag as factory
-    return factory.__wrapped__() if hasattr(factory, "__wrapped__") else factory.__pytest_wrapped__.obj()
 
 
 def test_loader_reads_by_name_and_finds_outcome(recordings):
@@ -163,12 +158,12 @@ def test_simulated_rollouts_as_npz(tmp_path):
         load_rollout(ManifestEntry(tmp_path / "junk.npz"))
 
 
-def test_recording_is_trimmed_to_the_policy_run(tmp_path, write_bag_module):
+def test_recording_is_trimmed_to_the_policy_run(tmp_path, write_bag):
     # The policy publishes z_hat only after its start-up ramp: here from t = 2 s on.
     r = make_rollout("late", "S3-Axis", scale=1.0)
     late = r.t_z >= 2.0
     r.t_z, r.z_hat = r.t_z[late], r.z_hat[late]
-    write_bag_module(tmp_path / "late", r)
+    write_bag(tmp_path / "late", r)
     entry = ManifestEntry(tmp_path / "late", policy="S3-Axis")
     got, problems = load_rollout(entry)
     assert problems == []
