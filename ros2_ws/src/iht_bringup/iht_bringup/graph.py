@@ -86,17 +86,21 @@ def sim_graph(tactile_mode: str = "tactile", record: bool = False, viewer: bool 
 
 
 def hardware_graph(record: bool = False, viewer: bool = False, policy: dict | None = None,
-                   recorder: dict | None = None) -> list[NodeProc]:
+                   recorder: dict | None = None, reskin: dict | None = None, allegro: dict | None = None,
+                   viewer_params: dict | None = None) -> list[NodeProc]:
     """The robot graph: reskin_node, binarizer_node, allegro_node, policy_node (+ recorder, viewer)."""
-    procs = [NodeProc("reskin_node", "reskin_driver", "reskin_node", _own("reskin_node", "reskin_driver", HARDWARE_GRAPH_PARAMS)),
+    procs = [NodeProc("reskin_node", "reskin_driver", "reskin_node", _own("reskin_node", "reskin_driver", HARDWARE_GRAPH_PARAMS),
+                      dict(reskin or {})),
              NodeProc("binarizer_node", "reskin_driver", "binarizer_node",
                       _own("binarizer_node", "reskin_driver", HARDWARE_GRAPH_PARAMS)),
-             NodeProc("allegro_node", "allegro_driver", "allegro_node", _own("allegro_node", "allegro_driver", HARDWARE_GRAPH_PARAMS)),
+             NodeProc("allegro_node", "allegro_driver", "allegro_node", _own("allegro_node", "allegro_driver", HARDWARE_GRAPH_PARAMS),
+                      dict(allegro or {})),
              NodeProc("policy_node", "translation_policy", "policy_node",
                       _own("policy_node", "translation_policy", HARDWARE_GRAPH_PARAMS), dict(policy or {}))]
     if record:
         procs.append(NodeProc("recorder_node", "iht_bringup", "recorder_node",
                               _own("recorder_node", "iht_bringup", HARDWARE_GRAPH_PARAMS), dict(recorder or {})))
     if viewer:
-        procs.append(NodeProc("viewer_node", "iht_bringup", "viewer_node", _own("viewer_node", "iht_bringup", HARDWARE_GRAPH_PARAMS)))
+        procs.append(NodeProc("viewer_node", "iht_bringup", "viewer_node", _own("viewer_node", "iht_bringup", HARDWARE_GRAPH_PARAMS),
+                              dict(viewer_params or {})))
     return procs

@@ -133,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--checkpoint", default="", help="policy checkpoint; default: the packaged s3_axis.pt")
     ap.add_argument("--real-time-factor", type=float, default=1.0, help="sim s per wall s")
     ap.add_argument("--record", action="store_true", help="run recorder_node (bag in <out>/bag) and evaluate it")
-    ap.add_argument("--viewer", action="store_true", help="run viewer_node")
+    ap.add_argument("--viewer", action="store_true", help="run viewer_node (rerun recording in <out>/viewer.rrd)")
     ap.add_argument("--out", default=None, help="output folder (logs, summary.json, bag, plots); default runs/sim_graph/<UTC time>")
     ap.add_argument("--param", action="append", default=[], metavar="NODE.NAME:=VALUE", help="extra parameter for one node")
     ap.add_argument("--stop-timeout", type=float, default=10.0, help="seconds from SIGINT to SIGTERM")
@@ -152,8 +152,9 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
     policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}), **extra.get("policy_node", {})}
     labels = f"object={a.object},tilt_deg={a.tilt:g},seed={a.seed},mode={a.mode}"
     recorder = {"output": str(out / "bag"), "labels": labels, **extra.get("recorder_node", {})}
+    viewer = {"rrd_path": str(out / "viewer.rrd"), "scene_object": a.object, **extra.get("viewer_node", {})}
     return sim_graph(a.mode, record=a.record, viewer=a.viewer, sim=sim, policy=policy, recorder=recorder,
-                     viewer_params=extra.get("viewer_node"), binarizer=extra.get("binarizer_node"))
+                     viewer_params=viewer, binarizer=extra.get("binarizer_node"))
 
 
 def run(a: argparse.Namespace, echo=print) -> int:

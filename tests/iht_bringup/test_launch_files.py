@@ -1,0 +1,86 @@
+"""The launch_ros files (not runnable here: no launch/launch_ros wheels) are valid Python and start
+exactly the supervisor's process list with its parameter files; every parameter file exists."""
+import ast
+import importlib.util
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from iht_bringup.graph import hardware_graph, sim_graph
+
+LAUNCH_DIR = Path(__file__).resolve().parents[2] / "ros2_ws/src/iht_bringup/launch"
+
+
+def _stub_launch(monkeypatch):
+    """Minimal stand-ins for launch / launch_ros: enough to evaluate the files' node lists."""
+    launch = types.ModuleType("launch")
+    actions = types.ModuleType("launch.actions")
+    subst = types.ModuleType("launch.substitutions")
+    lros = types.ModuleType("launch_ros")
+    lros_actions = types.ModuleType("launch_ros.actions")
+
+    class LaunchConfiguration:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return context[self.name]
+
+    launch.LaunchDescription = lambda entities: list(entities)
+    actions.DeclareLaunchArgument = lambda name, default_value, description: ("arg", name, default_value)
+    actions.OpaqueFunction = lambda function: ("opaque", function)
+    subst.LaunchConfiguration = LaunchConfiguration
+    lros_actions.Node = lambda **kw: kw
+    for name, mod in {"launch": launch, "launch.actions": actions, "launch.substitutions": subst,
+                      "launch_ros": lros, "launch_ros.actions": lros_actions}.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+
+
+def _evaluate(path: Path, overrides: dict[str, str]):
+    spec = importlib.util.spec_from_file_location(path.stem.replace(".", "_"), path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    entities = mod.generate_launch_description()
+    context = {name: default for kind, name, default in (e for e in entities if e[0] == "arg")}
+    context.update(overrides)
+    (fn,) = [e[1] for e in entities if e[0] == "opaque"]
+    return fn(context)
+
+
+@pytest.mark.parametrize("name", ["sim_graph.launch.py", "hardware_graph.launch.py"])
+def test_launch_files_parse(name):
+    ast.parse((LAUNCH_DIR / name).read_text())
+
+
+def test_sim_launch_matches_the_supervisor(monkeypatch, tmp_path):
+    _stub_launch(monkeypatch)
+    nodes = _evaluate(LAUNCH_DIR / "sim_graph.launch.py",
+                      {"mode": "raw", "record": "true", "object": "hammer", "tilt_deg": "15", "output": str(tmp_path)})
+    procs = sim_graph("raw", record=True)
+    assert [n["name"] for n in nodes] == [p.name for p in procs] == \
+        ["sim_node", "binarizer_node", "policy_node", "recorder_node"]
+    for n, p in zip(nodes, procs):
+        assert (n["package"], n["executable"]) == (p.package, p.executable)
+        assert n["parameters"][:-1] == p.params_paths()
+    sim = nodes[0]["parameters"][-1]
+    assert sim["object"] == "hammer" and sim["tilt_deg"] == 15.0 and sim["tactile_mode"] == "raw"
+    assert nodes[3]["parameters"][-1]["output"] == str(tmp_path / "bag")
+
+
+def test_hardware_launch_matches_the_graph(monkeypatch):
+    _stub_launch(monkeypatch)
+    nodes = _evaluate(LAUNCH_DIR / "hardware_graph.launch.py", {"reskin_port": "/dev/ttyACM3"})
+    procs = hardware_graph()
+    assert [n["name"] for n in nodes] == [p.name for p in procs] == \
+        ["reskin_node", "binarizer_node", "allegro_node", "policy_node"]
+    assert nodes[0]["parameters"][-1] == {"port": "/dev/ttyACM3"}
+    assert nodes[2]["parameters"][-1] == {"can_channel": "can0"}
+
+
+def test_every_parameter_file_is_installed():
+    for p in sim_graph("raw", record=True, viewer=True) + hardware_graph(record=True, viewer=True):
+        assert p.is_installed(), p.executable_path()
+        for path in p.params_paths():
+            assert Path(path).is_file(), f"{p.name}: {path}"
