@@ -113,9 +113,11 @@ def analyse(rollouts: Sequence[Rollout], out: Path, cfg: AnalysisConfig = Analys
                             f"(policies with usable joint states: {policies})")
         # The paper compares tactile policies to Proprio-Only; without a choice, use that one.
         ref = cfg.reference_policy or next((p for p in policies if "proprio" in p.lower()), policies[0])
-        unit = "rad"
+        if ref not in policies:
+            problems.append(f"gait: reference policy {ref!r} has no usable rollout (have {policies}): "
+                            "all_vs_ref_pct is n/a")
         note = (f"Standard deviation (ddof={cfg.gait.ddof}) of the joint position at the crossings of "
-                f"q_dot = 0 ({cfg.gait.direction}), {unit}; mean over a finger's joints and the rollouts."
+                f"q_dot = 0 ({cfg.gait.direction}), rad; mean over a finger's joints and the rollouts."
                 + (f" all_vs_ref_pct: change of `all` relative to {ref}, %." if ref else ""))
         rows = gait.spread_table(secs, ("policy",), ref)
         report.append(write_table(rows, out / "gait_section_std", "Poincaré section spread per policy and finger", note))
