@@ -74,8 +74,12 @@ class AllegroNode(LifecycleNode):
     def _auto_bringup(self) -> None:
         if self._lifecycle_state() == "unconfigured":
             self.trigger_configure()
-        if self.cfg.auto_activate and self._lifecycle_state() == "inactive" and self.hand.state == AllegroHand.INACTIVE:
-            self.trigger_activate()
+        if self._lifecycle_state() == "inactive" and self.hand.state == AllegroHand.INACTIVE:
+            if self.cfg.auto_activate:
+                self.trigger_activate()
+            if self._lifecycle_state() in ("inactive", "active"):
+                # start-up only: a later deactivate/cleanup through the lifecycle services is not undone
+                self._auto.cancel()
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         try:

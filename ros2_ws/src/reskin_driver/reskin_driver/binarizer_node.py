@@ -69,7 +69,14 @@ class BinarizerNode(Node):
             self.get_logger().warning(f"rejected /reskin/raw message: {e}", throttle_duration_sec=5.0)
             return
         if signs is not None:
-            self.pub.publish(tactile_cloud(msg.header.stamp, signs))
+            n = signs.shape[0]
+            full = np.zeros((C.NUM_TAXELS, 3))
+            full[:n] = signs[:C.NUM_TAXELS]
+            out = tactile_cloud(msg.header.stamp, full)
+            if n < C.NUM_TAXELS:       # a smaller board (5X): only its first n points, like /reskin/raw
+                out.width, out.row_step = n, n * out.point_step
+                out.data = bytes(out.data)[:n * out.point_step]
+            self.pub.publish(out)
             self.counts["published"] += 1
         self._proc_us.append(1e6 * (time.perf_counter() - t0))
 

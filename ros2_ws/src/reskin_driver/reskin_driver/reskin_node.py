@@ -55,7 +55,13 @@ class ReskinNode(Node):
         if n < C.NUM_TAXELS:   # a smaller board (5X): only its first n points
             msg.width, msg.row_step = n, n * msg.point_step
             msg.data = bytes(msg.data)[:n * msg.point_step]
-        self.pub.publish(msg)
+        if not self.context.ok():      # shutting down (SIGINT/SIGTERM): close() follows
+            return
+        try:
+            self.pub.publish(msg)
+        except Exception:
+            if self.context.ok():
+                raise
 
     def _rezero(self, request, response):
         self.dev.rezero()

@@ -325,7 +325,10 @@ class ReskinDevice:
             seq = self._status.delivered
             self._times.append(now)
             reading = ReskinReading(stamp, sample.field_t - self._baseline, sample.temperature_c, seq)
-        self._on_reading(reading)
+        try:
+            self._on_reading(reading)
+        except Exception as e:  # a failing consumer must not kill the reader (it owns reconnects)
+            self._log("error", f"on_reading callback failed: {e!r}")
 
     def _set(self, **kw) -> None:
         with self._lock:
