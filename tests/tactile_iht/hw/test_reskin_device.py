@@ -207,3 +207,26 @@ def test_replayed_bytes_through_the_driver():
     dev.stop()
     assert len(got) == 35                    # 40 frames - 5 baseline frames, none lost to the garbage
     assert dev.status().garbage_bytes >= 3 * 5
+
+
+def test_simulated_skin_through_the_wire_gives_the_skin_models_signs(rig):
+    """Field model -> emulated board -> pty -> driver (baseline removed) -> binarizer: a shear and
+    press step from rest comes out as the skin model's thresholded signs (float32 on the wire)."""
+    from tactile_iht.hw.reskin_emulator import field_model_source
+    from tactile_iht.tactile.binarizer import Binarizer
+    from tactile_iht.tactile.field_model import FieldModel, FieldModelConfig
+    from tactile_iht.tactile.skin import threshold
+    S = np.zeros((16, 3))
+    S[:6] = [0.03, -0.02, 0.05]          # shear +x -y, pressed
+    S[6:9] = [0.004, 0.0, 0.004]         # below eps: nothing
+    t_step = 1.5
+    # 0.1 nT of noise so that frames at rest are not exact duplicates (which the driver drops)
+    fm = FieldModel(FieldModelConfig(noise_t=[1e-10, 1e-10, 1e-10]), seed=4)
+    r = rig(source=field_model_source(fm, lambda t: S if t >= t_step else np.zeros((16, 3))))
+    r.wait(lambda: r.count() > 200, 5.0)
+    b = Binarizer()
+    outs = [o for o in (b.update(x.field_t) for _, x in r.readings) if o is not None]
+    seen = np.zeros((16, 3), dtype=int)
+    for o in outs:
+        seen = np.where(o != 0, o, seen)
+    np.testing.assert_array_equal(seen, threshold(S))

@@ -49,6 +49,15 @@ def scripted_source(num_chips: int, seed: int = 0, noise_t: float = 0.2e-6,
     return source
 
 
+def field_model_source(model, signals: Callable[[float], np.ndarray]) -> FieldSource:
+    """Drive the board from the simulated skin: `signals(t)` gives the skin model's continuous S
+    (16, 3) and `model` (tactile.field_model.FieldModel) turns it into what the chips would report
+    (baseline included, tesla)."""
+    def source(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return model.sample(signals(t), with_baseline=True)
+    return source
+
+
 class ReskinEmulator:
     def __init__(self, num_chips: int = 16, fmt: str = "binary", rate_hz: float = 78.0,
                  source: FieldSource | None = None, link: str | None = None, seed: int = 0) -> None:
