@@ -142,9 +142,9 @@ def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
     assert (out / "logs" / "sim_node.log").exists()
 
 
-def test_sim_graph_bad_input(tmp_path, capsys):
+def test_sim_graph_bad_input(ckpt, tmp_path, capsys):
     from iht_bringup.sim_graph import main
-    out = ["--out", str(tmp_path / "o")]
+    out = ["--out", str(tmp_path / "o"), "--checkpoint", str(ckpt)]
     assert main(["--object", "teapot", *out]) == 2
     assert "unknown object 'teapot'" in capsys.readouterr().err
     assert main(["--param", "planner_node.speed:=1", *out]) == 2

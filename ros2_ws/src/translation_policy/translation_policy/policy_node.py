@@ -23,7 +23,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, check_unknown_parameters, cloud_fields,
+from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError, check_unknown_parameters,
+                                 cloud_fields,
                                  declare_config, joint_state_msg, joint_vector, seconds_from_stamp,
                                  stamp_from_seconds)
 from tactile_iht.tactile.skin import MODALITY_HAS_TACTILE
@@ -114,6 +115,8 @@ class PolicyNode(Node):
         self.create_subscription(JointState, C.TOPIC_JOINT_STATES, self._on_joints, SENSOR_QOS)
         self.create_subscription(PointCloud2, self.cfg.tactile_topic, self._on_tactile, SENSOR_QOS)
         self.q: np.ndarray | None = None
+        self.q_msg: JointState | None = None
+        self.tac_msg: PointCloud2 | None = None
         self.q_t = self.tac_t = -np.inf
         self.tac = np.zeros((C.NUM_TAXELS, 3), np.float32)
         self.names_checked = False
@@ -143,11 +146,20 @@ class PolicyNode(Node):
                 except ValueError as e:
                     raise ValueError(f"checkpoint {self.ckpt_path} does not match {C.TOPIC_JOINT_STATES}: {e}") from None
             self.names_checked = True
-        self.q = joint_vector(msg, "position", self.rt.spec.joint_names)
+        # Decoded at the tick, not here: 300 Hz of by-name reading would cost more than the policy.
+        self.q_msg = msg
         self.q_t = seconds_from_stamp(msg.header.stamp)
         self._maybe_tick()
 
     def _on_tactile(self, msg: PointCloud2) -> None:
+        self.tac_t = seconds_from_stamp(msg.header.stamp)
+        self.tac_msg = msg
+
+    def _read_tactile(self) -> None:
+        msg = self.tac_msg
+        if msg is None:
+            return
+        self.tac_msg = None
         try:
             signs = cloud_fields(msg, TACTILE_FIELDS)
         except ValueError as e:
@@ -155,7 +167,6 @@ class PolicyNode(Node):
         if signs.shape != (C.NUM_TAXELS, 3):
             raise ValueError(f"{self.cfg.tactile_topic} has {signs.shape[0]} taxels, the policy expects {C.NUM_TAXELS}")
         self.tac = signs.astype(np.float32)
-        self.tac_t = seconds_from_stamp(msg.header.stamp)
 
     # ------------------------------------------------------------------------------- loop
     def _publish_cmd(self, stamp, target: np.ndarray) -> None:
@@ -174,6 +185,14 @@ class PolicyNode(Node):
         stamp = stamp_from_seconds(now)
         age_q, age_t = now - self.q_t, (now - self.tac_t) if self.needs_tactile else 0.0
         fresh = age_q <= self.cfg.stale_s and age_t <= self.cfg.stale_s
+        bad_q = ""
+        if self.q_msg is not None:
+            try:
+                self.q = joint_vector(self.q_msg, "position", self.rt.spec.joint_names)
+            except JointOrderError as e:  # e.g. a non-finite reading: hold, as for a stale one
+                bad_q, fresh = str(e), False
+            self.q_msg = None
+        self._read_tactile()
         held = False
         step_ms = float("nan")
         if self.phase == "wait_inputs":
@@ -194,7 +213,8 @@ class PolicyNode(Node):
         if not fresh:
             held = True
             self.holds["stale"] += 1
-            self.hold_reason = f"stale input: joint state {age_q * 1e3:.0f} ms, tactile {age_t * 1e3:.0f} ms old"
+            self.hold_reason = (f"bad joint state: {bad_q}" if bad_q else
+                                f"stale input: joint state {age_q * 1e3:.0f} ms, tactile {age_t * 1e3:.0f} ms old")
             self.get_logger().warning(f"holding the last target: {self.hold_reason}", throttle_duration_sec=1.0)
         else:
             if self.rt.target is None:
