@@ -18,6 +18,7 @@ status |= int(arg)), garbage (arg frames with unknown ids), no_info (stop answer
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import threading
 import time
@@ -195,8 +196,14 @@ class AllegroEmulator:
         t_sim = time.monotonic()
         next_pos = next_temp = t_sim
         sched = sorted(self.schedule)
+        next_freeze = t_sim
         while not self._stop.is_set():
             now = time.monotonic()
+            if now >= next_freeze:
+                # The event log grows by ~300 lists/s; moving it out of the collector's view keeps a
+                # full collection from pausing the "firmware" for ~20 ms (it did, ~20 s into a run).
+                gc.freeze()
+                next_freeze = now + 1.0
             while sched and now - self.t0 >= sched[0][0]:
                 _, kind, arg = sched.pop(0)
                 self.inject(kind, arg)

@@ -209,6 +209,10 @@ class AllegroHand:
         self.feedback_gaps: deque[float] = deque(maxlen=3000)
         self._error_times: deque[float] = deque(maxlen=1000)
         self._send_fail_run = 0
+        # Warm-up: numpy's first percentile call takes ~30 ms (lazy initialisation) while holding
+        # the GIL; made from the diagnostics timer it starved the receive thread past the 10 ms
+        # feedback watchdog about 1 s after every start.
+        np.percentile(np.arange(20.0), [50, 99])
         atexit.register(self.close)
 
     def _reset_feedback(self) -> None:
