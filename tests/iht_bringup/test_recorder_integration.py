@@ -107,3 +107,30 @@ def test_sigterm_finalizes_and_sigkill_leaves_a_readable_bag(tmp_path):
     assert b.partial
     # killed 1 s after the publisher stopped: everything was in a flushed chunk
     assert len(b.joints()) == pub["counts"][C.TOPIC_JOINT_STATES]
+
+
+def test_a_topic_of_the_wrong_type_is_refused_and_the_rest_recorded(tmp_path):
+    """/object/pose published as a JointState: named once in the log, not recorded; the bag of
+    the other topics is still finalized."""
+    code = ("import rclpy, time\n"
+            "from sensor_msgs.msg import JointState\n"
+            "rclpy.init(); n = rclpy.create_node('wrong')\n"
+            "a = n.create_publisher(JointState, '/object/pose', 10)\n"
+            "b = n.create_publisher(JointState, '/allegro/joint_cmd', 10)\n"
+            "end = time.time() + 4\n"
+            "while time.time() < end:\n"
+            "    a.publish(JointState()); b.publish(JointState()); time.sleep(0.05)\n")
+    rec = subprocess.Popen([str(RECORDER), "--ros-args", "-p", f"output:={tmp_path / 'bag'}"], env=_env(tmp_path),
+                           cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        subprocess.run([sys.executable, "-c", code], env=_env(tmp_path), timeout=60, check=True)
+        rec.send_signal(signal.SIGINT)
+        out, _ = rec.communicate(timeout=20)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+    assert rec.returncode == 0, out
+    assert out.count("/object/pose is published as ['sensor_msgs/msg/JointState'], expected "
+                     "geometry_msgs/msg/PoseStamped; not recorded") == 1, out
+    b = read_bag(tmp_path / "bag")
+    assert C.TOPIC_OBJECT_POSE not in b.topics and len(b.joints(C.TOPIC_JOINT_CMD)) > 10

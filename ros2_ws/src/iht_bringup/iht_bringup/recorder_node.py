@@ -86,7 +86,7 @@ class RecorderNode(Node):
         self.writer = BagWriter(out, chunk_size=self.cfg.chunk_size, flush_interval_s=self.cfg.flush_interval_s,
                                 compression=self.cfg.compression, custom_data=parse_labels(self.cfg.labels))
         self._subs: dict[str, tuple[object, str]] = {}  # topic -> (subscription, reliability)
-        self._types: dict[str, str] = {}
+        self._refused: set[str] = set()  # topics already reported as unrecordable (log once)
         # Owns the subscriptions; never added to an executor (see the module docstring).
         self._io = Node(f"{self.get_name()}_io", context=self.context, start_parameter_services=False)
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
@@ -126,18 +126,22 @@ class RecorderNode(Node):
                     continue
             msgtype = TOPIC_TYPES.get(topic) or next(iter(graph.get(topic, [])), "")
             if topic in graph and msgtype not in graph[topic]:
-                self.get_logger().error(f"{topic} is published as {graph[topic]}, expected {msgtype}; not recorded")
+                self._refuse(topic, f"{topic} is published as {graph[topic]}, expected {msgtype}; not recorded")
                 continue
             try:
                 cls = _message_class(msgtype)
             except (ImportError, AttributeError, ValueError) as e:
-                self.get_logger().error(f"{topic}: cannot load message type {msgtype!r} ({e}); not recorded")
+                self._refuse(topic, f"{topic}: cannot load message type {msgtype!r} ({e}); not recorded")
                 continue
             self.writer.add_topic(topic, msgtype, offered)
-            self._types[topic] = msgtype
             sub = self._io.create_subscription(cls, topic, lambda _msg: None, qos, raw=True)
             self._subs[topic] = (sub, reliability)
             self.get_logger().info(f"recording {topic} [{msgtype}] ({reliability}, depth {self.cfg.queue_depth})")
+
+    def _refuse(self, topic: str, text: str) -> None:
+        if topic not in self._refused:
+            self._refused.add(topic)
+            self.get_logger().error(text)
 
     def _drain(self) -> None:
         """Take every waiting message from every subscription and write it."""
