@@ -7,5 +7,12 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "$ROOT/scripts/bootstrap.sh"
 cd "$ROOT"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# The headless rerun render test needs Mesa's Vulkan driver (Debian packages); without it (not
+# root, no apt) that one test skips and says why.
+if ! dpkg -s mesa-vulkan-drivers libvulkan1 >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+  echo "[test] installing mesa-vulkan-drivers libvulkan1 for the headless viewer test"
+  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1) >/dev/null 2>&1 \
+    || echo "[test] could not install the Vulkan driver; the render test will skip"
+fi
 export HOME_FOR_TESTS="${HOME_FOR_TESTS:-$(mktemp -d)}"
 exec python -m pytest -q -p no:cacheprovider "$@" tests

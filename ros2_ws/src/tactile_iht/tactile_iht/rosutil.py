@@ -229,6 +229,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except ValueError as e:  # configuration errors: one clear line, non-zero exit
         print(f"[error] {e}", flush=True)
         code = 2
+    except Exception:
+        # A SIGINT during a slow constructor shuts the context down under it, and rclpy then raises
+        # whatever the interrupted call raises (e.g. a pybind RuntimeError): that is a clean stop.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             closer = getattr(node, "close", None)
