@@ -36,8 +36,8 @@ FREE_SINGLE = {
 PAIRS = [{"coulomb": {"Fc": 0.03}, "tilt": {"ax": 0.2, "ay": 0.0}},
          {"viscous": {"b": 0.03}, "torque_scale": {"s": 0.7}}]
 OOL = [{"joint_stiffness": {"k": 0.05}}, {"cogging": {"a": 0.02, "n": 24}}]
-CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.3}}, {"saturation": {"L": 3e-5}},
-                  {"contact_friction": {"mu": 0.3}}]
+CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.3}}, {"contact_friction": {"mu": 0.3}},
+                  {"saturation": {"L": 3e-5}}]
 CONTACT_LIBRARY = ["actuation_delay", "sensor_delay", "tilt", "object_mass", "com_offset", "contact_friction",
                    "taxel_crosstalk", "sensor_hysteresis", "drift", "saturation"]
 
@@ -60,19 +60,22 @@ def estimate(a, name: str, truth: dict) -> tuple[float, float] | None:
 
 
 def cases(quick: bool):
+    """Ordered so that a time budget cuts the least informative cases last: typical magnitudes,
+    clean, out-of-library and contact cases first, then the other magnitudes, then pairs."""
     out = []
-    mags = (1,) if quick else (0, 1, 2)
     for name, ps in FREE_SINGLE.items():
-        for m in mags:
-            out.append(("single", "free", {name: ps[m]}, 100 + 10 * m + len(out)))
-    for k in range(1 if quick else 4):
+        out.append(("single", "free", {name: ps[1]}, 110 + len(out)))
+    for k in range(1 if quick else 3):
         out.append(("clean", "free", {}, 300 + k))
-    if not quick:
-        out += [("pair", "free", p, 400 + i) for i, p in enumerate(PAIRS)]
     out += [("ool", "free", p, 500 + i) for i, p in enumerate(OOL[: 1 if quick else 2])]
-    out += [("single", "contact", p, 600 + i) for i, p in enumerate(CONTACT_SINGLE[: 1 if quick else 4])]
-    if not quick:
-        out.append(("clean", "contact", {}, 700))
+    out += [("single", "contact", p, 600 + i) for i, p in enumerate(CONTACT_SINGLE[: 1 if quick else 3])]
+    if quick:
+        return out
+    out.append(("clean", "contact", {}, 700))
+    for m in (0, 2):
+        for name, ps in FREE_SINGLE.items():
+            out.append(("single", "free", {name: ps[m]}, 200 + 10 * m + len(out)))
+    out += [("pair", "free", p, 400 + i) for i, p in enumerate(PAIRS)]
     return out
 
 
@@ -90,7 +93,7 @@ def main() -> int:
         if time.time() - t_start > args.budget_s:
             rows.append({"kind": kind, "scenario": scen, "truth": list(eff), "skipped": True})
             continue
-        dur, hdur = (15.0, 8.0) if scen == "free" else (10.0, 6.0)
+        dur, hdur = (12.0, 6.0) if scen == "free" else (8.0, 5.0)
         tr, lab = generate(scen, eff, seed, dur, "excite", name=f"c{seed}_train")
         ho, _ = generate(scen, eff, seed + 5000, hdur, "task", name=f"c{seed}_held")
         write_labels(root / "labels" / f"c{seed}.json", lab)       # the tool never reads this folder

@@ -14,5 +14,4 @@ if ! dpkg -s mesa-vulkan-drivers libvulkan1 >/dev/null 2>&1 && [ "$(id -u)" = 0 
   (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1) >/dev/null 2>&1 \
     || echo "[test] could not install the Vulkan driver; the render test will skip"
 fi
-export HOME_FOR_TESTS="${HOME_FOR_TESTS:-$(mktemp -d)}"
 exec python -m pytest -q -p no:cacheprovider "$@" tests

@@ -115,6 +115,22 @@ def evaluate(policies: dict[str, str | None], episodes: int, out: Path, conditio
     return aggregate(rollouts)
 
 
+def merge(rollout_files: list[Path], out: Path, episodes: int, steps: int = 400) -> list:
+    """One table from several evaluate runs' rollouts.json (e.g. one process per policy)."""
+    fields = set(RolloutMetrics.__dataclass_fields__)
+    rollouts = []
+    for f in rollout_files:
+        for i, r in enumerate(json.loads(Path(f).read_text())):
+            m = RolloutMetrics(**{k: v for k, v in r.items() if k in fields})
+            rollouts.append(Rollout(policy=r["policy"], object=r["object"], tilt_deg=r["tilt_deg"], metrics=m,
+                                    source=f"{f}:{i}"))
+    rows = aggregate(rollouts)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(header(episodes, steps) + markdown_table(rows))
+    write_rows_csv(rows, out / "table.csv")
+    return rows
+
+
 def header(episodes: int, steps: int) -> str:
     return (f"Simulation evaluation: {episodes} episodes per cell (one {steps * C.CONTROL_DT:.0f} s episode per env), "
             f"full training randomization, mean actions. Success = max displacement along the translation axis > "
@@ -125,13 +141,17 @@ def header(episodes: int, steps: int) -> str:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description="simulation evaluation table")
-    ap.add_argument("--policies", nargs="+", required=True, help="name=path (path 'hold' = hold-still baseline)")
+    ap.add_argument("--policies", nargs="+", default=[], help="name=path (path 'hold' = hold-still baseline)")
+    ap.add_argument("--merge", nargs="+", type=Path, default=None, help="rollouts.json files to merge into one table")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--out", type=Path, default=Path("training/results/eval"))
     ap.add_argument("--conditions", default="all", help="'all' or comma-separated labels (in_domain,cylinder,...)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
+    if a.merge:
+        merge(a.merge, a.out, a.episodes, a.steps)
+        return
     pol = dict(p.split("=", 1) for p in a.policies)
     conds = CONDITIONS if a.conditions == "all" else [c for c in CONDITIONS if c[0] in a.conditions.split(",")]
     evaluate(pol, a.episodes, a.out, conds, steps=a.steps)

@@ -40,7 +40,7 @@ def test_coulomb_named_recovered_and_overlay(tmp_path):
 
 
 def test_actuation_delay_named_and_recovered():
-    cfg, tr, ho = _pair("contact", {"actuation_delay": {"d": 0.04}}, 23, 6.0, 5.0)
+    cfg, tr, ho = _pair("contact", {"actuation_delay": {"d": 0.03}}, 23, 6.0, 5.0)
     a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=["actuation_delay", "sensor_delay", "tilt"])
     assert a.accepted[0]["effects"][0]["effect"] == "actuation_delay"
-    assert a.state.engine.act_delay == pytest.approx(0.04, rel=0.2)
+    assert a.state.engine.act_delay == pytest.approx(0.03, rel=0.2)

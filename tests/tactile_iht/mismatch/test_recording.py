@@ -61,3 +61,13 @@ def test_cli_missing_topics_and_no_held_out(tmp_path, capsys):
     assert "need a held-out recording" in capsys.readouterr().err
     assert main([str(tmp_path / "absent.npz"), "--out", str(tmp_path / "o")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_analysis_never_reads_the_generator():
+    """The proof's independence: no analysis module imports the truth generator or its labels."""
+    import pathlib
+    import tactile_iht.mismatch as mm
+    root = pathlib.Path(mm.__path__[0])
+    for f in root.glob("*.py"):
+        if f.name != "synthetic.py":
+            assert "synthetic" not in f.read_text(), f"{f.name} refers to the truth generator"

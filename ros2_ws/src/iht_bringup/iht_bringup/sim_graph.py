@@ -132,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--checkpoint", default="", help="policy checkpoint; default: the packaged s3_axis.pt")
     ap.add_argument("--real-time-factor", type=float, default=1.0, help="sim s per wall s")
+    ap.add_argument("--fast", action="store_true",
+                    help="as fast as possible in lockstep with the policy (real_time_factor 0, sim_node lockstep)")
     ap.add_argument("--record", action="store_true", help="run recorder_node (bag in <out>/bag) and evaluate it")
     ap.add_argument("--viewer", action="store_true", help="run viewer_node (rerun recording in <out>/viewer.rrd)")
     ap.add_argument("--out", default=None, help="output folder (logs, summary.json, bag, plots); default runs/sim_graph/<UTC time>")
@@ -147,7 +149,8 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
     bad = sorted(set(extra) - known)
     if bad:
         raise ValueError(f"--param names unknown node(s) {bad}; nodes of the sim graph: {sorted(known)}")
-    sim = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed), "real_time_factor": float(a.real_time_factor),
+    sim = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed),
+           "real_time_factor": 0.0 if a.fast else float(a.real_time_factor), **({"lockstep": True} if a.fast else {}),
            **extra.get("sim_node", {})}
     policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}), **extra.get("policy_node", {})}
     labels = f"object={a.object},tilt_deg={a.tilt:g},seed={a.seed},mode={a.mode}"

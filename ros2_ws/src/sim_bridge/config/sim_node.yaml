@@ -14,3 +14,5 @@ sim_node:
     real_time_factor: 1.0       # 0 = as fast as possible
     start_paused_s: 0.0
     publish_model_signs: true   # raw mode: skin-model signs on /sim/reskin/model_tactile
+    lockstep: false             # true: wait for the policy at each 1/20 s boundary (use with real_time_factor 0)
+    lockstep_timeout_s: 1.0

@@ -25,7 +25,8 @@ from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
 from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError, check_unknown_parameters,
-                                 declare_config, joint_state_msg, joint_vector, raw_cloud, stamp_from_seconds,
+                                 declare_config, joint_state_msg, joint_vector, raw_cloud, seconds_from_stamp,
+                                 stamp_from_seconds,
                                  tactile_cloud)
 from tactile_iht.sim.world import World, WorldConfig
 from tactile_iht.transforms import wxyz_to_xyzw
@@ -33,6 +34,7 @@ from tactile_iht.transforms import wxyz_to_xyzw
 # Raw mode only: the skin model's clean thresholded signs for the same samples (same stamps), so
 # the binarizer's output on /reskin/tactile can be compared with what the model says.
 TOPIC_MODEL_SIGNS = "/sim/reskin/model_tactile"
+LOCKSTEP_FIRST_WAIT_S = 60.0  # lockstep: wall seconds to wait for the very first command
 
 
 @dataclass
@@ -45,11 +47,18 @@ class SimNodeConfig(WorldConfig):
     """Wall seconds to hold time at 0 after start-up (lets subscribers connect before t advances)."""
     publish_model_signs: bool = True
     """Raw mode: also publish the skin model's clean signs on /sim/reskin/model_tactile (for comparison)."""
+    lockstep: bool = False
+    """Wait at every 1/20 s control boundary for the command stamped with it (the first one up to
+    60 s, then up to lockstep_timeout_s): the policy sees every step even as fast as possible."""
+    lockstep_timeout_s: float = 1.0
+    """Wall seconds to wait for a command at a boundary before stepping on (counted in diagnostics)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if not (0.0 <= float(self.real_time_factor) <= 100.0):
             raise ValueError(f"real_time_factor must be in [0, 100] (0 = as fast as possible), got {self.real_time_factor}")
+        if not (0.0 < float(self.lockstep_timeout_s) <= 60.0):
+            raise ValueError(f"lockstep_timeout_s must be in (0, 60] s, got {self.lockstep_timeout_s}")
         if not (0.0 <= float(self.start_paused_s) <= 60.0):
             raise ValueError(f"start_paused_s must be in [0, 60] s, got {self.start_paused_s}")
 
@@ -77,6 +86,9 @@ class SimNode(Node):
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._lock = threading.Lock()
         self._cmd: np.ndarray | None = None
+        self._cmd_stamp = -np.inf           # newest command stamp, s (lockstep)
+        self._cmd_event = threading.Event()
+        self._lockstep_timeouts = 0
         self._bad_cmds = 0
         self._last_bad = ""
         self._reset_req = threading.Event()
@@ -107,6 +119,8 @@ class SimNode(Node):
         with self._lock:
             self._cmd = q
             self._counts["cmds"] += 1
+            self._cmd_stamp = max(self._cmd_stamp, seconds_from_stamp(msg.header.stamp))
+        self._cmd_event.set()
 
     def _on_reset(self, request, response):
         self._reset_done.clear()
@@ -120,9 +134,6 @@ class SimNode(Node):
     # ---------------------------------------------------------------------------------- physics
     def _publish(self, tick, t_ros: float) -> None:
         stamp = stamp_from_seconds(t_ros)
-        j = tick.joints
-        self.pub_js.publish(joint_state_msg(stamp, j.q, j.qd, j.tau))
-        self._counts["joint_states"] += 1
         if tick.tactile is not None:
             s = tick.tactile
             msg = raw_cloud(stamp, s.field, s.temperature) if s.field is not None else tactile_cloud(stamp, s.signs)
@@ -139,8 +150,11 @@ class SimNode(Node):
             p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w = x, y, z, w
             self.pub_pose.publish(p)
             self._counts["pose"] += 1
-        # /clock last: a node whose timer fires on this time step finds the samples stamped
-        # with it already sent.
+        # Joint state, then /clock, last: the policy ticks on the first of them that reaches a
+        # control boundary, and finds every other sample stamped with this step already sent.
+        j = tick.joints
+        self.pub_js.publish(joint_state_msg(stamp, j.q, j.qd, j.tau))
+        self._counts["joint_states"] += 1
         self.pub_clock.publish(Clock(clock=stamp))
 
     def _run(self) -> None:
@@ -176,6 +190,9 @@ class SimNode(Node):
                     return
                 raise
             self._step_s.append(time.perf_counter() - t0)
+            if self.cfg.lockstep and tick.step % C.SUBSTEPS == 0:
+                self._wait_for_command(self._clock_base + tick.joints.t)
+                deadline = max(deadline, time.monotonic())
             now = time.monotonic()
             if now - last_diag >= 1.0:
                 self._diagnostics(now - last_diag, last_counts)
@@ -188,6 +205,21 @@ class SimNode(Node):
                 elif delay < -0.1:
                     self._overruns += 1
                     deadline = time.monotonic()
+
+    def _wait_for_command(self, t_boundary: float) -> None:
+        """Lockstep: block until a command stamped >= t_boundary (sim s) arrives, or time out."""
+        # Before the first command the policy may still be loading: wait longer for it.
+        first = not np.isfinite(self._cmd_stamp)
+        give_up = time.monotonic() + (LOCKSTEP_FIRST_WAIT_S if first else self.cfg.lockstep_timeout_s)
+        while not self._stop.is_set():
+            with self._lock:
+                if self._cmd_stamp >= t_boundary - 1e-6:
+                    return
+            if time.monotonic() >= give_up:
+                self._lockstep_timeouts += 1
+                return
+            self._cmd_event.wait(0.005)
+            self._cmd_event.clear()
 
     def _diagnostics(self, span: float, last: dict) -> None:
         rates = {k: (self._counts[k] - last[k]) / span for k in self._counts}
@@ -202,7 +234,8 @@ class SimNode(Node):
         values.update(sim_time_s=f"{self._clock_base + self.world.time:.3f}", episode=str(self.world.episode),
                       step_ms_p50=f"{np.percentile(steps, 50):.3f}" if steps.size else "nan",
                       step_ms_p99=f"{np.percentile(steps, 99):.3f}" if steps.size else "nan",
-                      overruns=str(self._overruns), bad_commands=str(bad))
+                      overruns=str(self._overruns), bad_commands=str(bad),
+                      lockstep_timeouts=str(self._lockstep_timeouts))
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = stamp_from_seconds(self._clock_base + self.world.time)

@@ -149,7 +149,9 @@ class PolicyNode(Node):
         # Decoded at the tick, not here: 300 Hz of by-name reading would cost more than the policy.
         self.q_msg = msg
         self.q_t = seconds_from_stamp(msg.header.stamp)
-        self._maybe_tick()
+        # A joint state stamped at a control boundary starts that tick even before /clock says so
+        # (in lockstep the simulation waits for this command at the boundary).
+        self._maybe_tick(self.q_t)
 
     def _on_tactile(self, msg: PointCloud2) -> None:
         self.tac_t = seconds_from_stamp(msg.header.stamp)
@@ -172,8 +174,8 @@ class PolicyNode(Node):
     def _publish_cmd(self, stamp, target: np.ndarray) -> None:
         self.pub_cmd.publish(joint_state_msg(stamp, target))
 
-    def _maybe_tick(self) -> None:
-        now = self.get_clock().now().nanoseconds * 1e-9
+    def _maybe_tick(self, at_least: float = -np.inf) -> None:
+        now = max(self.get_clock().now().nanoseconds * 1e-9, at_least)
         k = int(np.floor(now * self.cfg.rate_hz + 1e-6))
         if k > self.last_k:
             self.last_k = k

@@ -10,11 +10,11 @@ import numpy as np
 from .. import constants as C
 from ..sim.scene import SceneConfig
 from .fit import FitResult, Problem, fit
-from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds
+from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds, tied
 from .model import Channel, State
 from .recording import Recording, excitation_report, validate
 from .replay import Replayer
-from .signatures import ljung_box_p, psd_peak, reversal_ratio
+from .signatures import lag_xcorr, ljung_box_p, psd_peak, reversal_ratio
 
 DBIC_MAX = -10.0      # accept only if Delta BIC (n_eff-corrected) is below this
 HELD_GAIN_MIN = 0.05  # and the held-out residual energy falls by at least 5 %
@@ -67,6 +67,21 @@ def _x0(prob: Problem, e: Effect) -> np.ndarray | None:
     if e.name == "saturation":
         top = max(float(np.abs(c.rec.field).max()) for c in prob.train if c.rec.has_tactile)
         return np.array([1.0 / top])
+    if e.name in ("actuation_delay", "sensor_delay"):
+        # delay first from the cross-correlation of measured and replayed joint motion (facts 1.3)
+        lags, w = [], []
+        base = State()
+        for c in prob.train:
+            p = c.predict(c.rep.run([base.engine])[0], base)["q"]
+            for j in range(16):
+                y = c.rec.q[:, j]
+                if np.std(p[:, j]) > 0.02 and np.all(np.isfinite(y)):
+                    lag, cc = lag_xcorr(np.gradient(p[:, j]), np.gradient(y), 1.0 / C.PD_HZ, 0.15)
+                    lags.append(lag); w.append(np.var(p[:, j]) * max(cc, 0))
+        if lags and sum(w) > 0:
+            lo, hi, _, _ = bounds(e)
+            return np.clip([float(np.average(lags, weights=w))], lo, hi)
+        return None
     if e.name == "internal_mass":
         c = prob.train[0]
         base = State()
@@ -128,6 +143,22 @@ def group_rms(prob: Problem, st: State, chans) -> dict[str, float]:
     return {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
 
 
+def chaos_floor(prob: Problem, st: State, n: int = 3) -> dict[str, float]:
+    """Normalised RMS by which replays from initial states within the measurement noise differ
+    from the nominal replay (held-out recordings): residual below this is not attributable."""
+    acc: dict[str, list] = {}
+    for c in prob.held:
+        sims = c.rep.run([st.engine] * (n + 1), np.vstack([c.rep.state0[None], c.rep.perturbed_states(n)]))
+        p0 = c.predict(sims[0], st)
+        for s in sims[1:]:
+            p = c.predict(s, st)
+            r = c.residual(p)
+            r0 = c.residual(p0)
+            for g in r:
+                acc.setdefault(g, []).append(((r[g] - r0[g]) / prob.sigma[g]).ravel())
+    return {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
+
+
 def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], progress=print,
             only: list[str] | None = None) -> Analysis:
     t_start = time.time()
@@ -158,14 +189,27 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     for rnd in range(3):
         pool = [e for e in cands if e.name not in accepted_names]
         if rnd > 0:  # later rounds refit only the promising ones
-            pool = [e for e in pool if e.name in summaries and summaries[e.name]["dbic"] < DBIC_MAX][:3]
+            pool = sorted((e for e in pool if e.name in summaries and summaries[e.name]["dbic"] < DBIC_MAX
+                           and summaries[e.name]["held_gain"] >= HELD_GAIN_MIN), key=lambda e: summaries[e.name]["dbic"])[:3]
         if not pool:
             break
         round_s = {}
         for e in pool:
             t0 = time.time()
-            f = fit(prob, [e], state, _x0(prob, e))
-            s = _summary(f, [e])
+            if e.per_joint and e.kind == "engine":
+                # screen with one value shared by all joints; fit per joint only if that is promising
+                et = tied(e)
+                ft = fit(prob, [et], state)
+                s = _summary(ft, [et])
+                if s["dbic"] < 0 or s["held_gain"] >= 0.02:   # lenient: the tied value may fit half the joints
+                    f = fit(prob, [e], state, np.full(16, ft.theta[0]))
+                    s = _summary(f, [e])
+                else:
+                    f = ft
+                    s["screened_out"] = True
+            else:
+                f = fit(prob, [e], state, _x0(prob, e))
+                s = _summary(f, [e])
             s["round"], s["runtime_s"] = rnd + 1, time.time() - t0
             s["state"] = f.state
             round_s[e.name] = s
@@ -179,27 +223,38 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             break
         win = ok[0]
         name = win["effects"][0]["effect"]
-        # confusable partner that also passed: fit both jointly from their single estimates
-        for a, b in CONFUSABLE:
-            if name in (a, b):
-                other = b if name == a else a
-                if other in round_s and _passes(round_s[other]) and other not in accepted_names:
-                    ea, eb = BY_NAME[name], BY_NAME[other]
-                    x0 = np.concatenate([_vals(win, ea), _vals(round_s[other], eb)])
-                    fj = fit(prob, [ea, eb], state, x0)
-                    sj = _summary(fj, [ea, eb])
-                    gain_vs_single = 1 - fj.held_rss / max(win["held_rss_after"], 1e-300)
-                    d_vs_single = fj.n_eff * np.log(fj.rss / max(win["train_rss_after"], 1e-300)) + eb.k * np.log(fj.n_eff)
-                    both = sj["effects"][1]["ci_excludes_null"] and d_vs_single < DBIC_MAX and gain_vs_single >= HELD_GAIN_MIN
-                    progress(f"[mismatch] joint test {name} + {other}: dBIC vs {name} alone {d_vs_single:.1f}, "
-                             f"held-out gain {100 * gain_vs_single:.1f} % -> {'both' if both else name + ' only'}")
-                    win.setdefault("joint_tests", []).append({"with": other, "dbic_vs_single": float(d_vs_single),
-                                                              "held_gain_vs_single": float(gain_vs_single), "both": bool(both)})
-                    if both:
-                        sj["round"] = win["round"]
-                        sj["state"] = fj.state
-                        win = sj
-                        break
+        # confusable partners that also passed: fit jointly; keep each only if it adds to the other
+        for pa, pb in CONFUSABLE:
+            if name not in (pa, pb):
+                continue
+            other = pb if name == pa else pa
+            if other not in round_s or not _passes(round_s[other]) or other in accepted_names:
+                continue
+            ea, eb = BY_NAME[name], BY_NAME[other]
+            x0 = np.concatenate([_vals(win, ea), _vals(round_s[other], eb)])
+            fj = fit(prob, [ea, eb], state, x0)
+            sj = _summary(fj, [ea, eb])
+            add_other = sj["dbic"] - win["dbic"]            # Delta BIC of adding `other` to `name`
+            add_name = sj["dbic"] - round_s[other]["dbic"]  # Delta BIC of adding `name` to `other`
+            sig_a, sig_b = sj["effects"][0]["ci_excludes_null"], sj["effects"][1]["ci_excludes_null"]
+            gain_b = 1 - fj.held_rss / max(win["held_rss_after"], 1e-300)
+            gain_a = 1 - fj.held_rss / max(round_s[other]["held_rss_after"], 1e-300)
+            need_b = add_other < DBIC_MAX and sig_b and gain_b >= HELD_GAIN_MIN
+            need_a = add_name < DBIC_MAX and sig_a and gain_a >= HELD_GAIN_MIN
+            choice = "both" if (need_a and need_b) else (other if (need_b and not need_a) else name)
+            progress(f"[mismatch] joint test {name} + {other}: dBIC of adding {other} {add_other:.1f}, of adding "
+                     f"{name} {add_name:.1f} -> {choice}")
+            win.setdefault("joint_tests", []).append({"with": other, "dbic_add_other": float(add_other),
+                                                      "dbic_add_self": float(add_name), "choice": choice})
+            if choice == "both":
+                sj["round"], sj["state"], sj["joint_tests"] = win["round"], fj.state, win["joint_tests"]
+                win = sj
+                break
+            if choice == other:
+                tests = win["joint_tests"]
+                win = round_s[other]
+                win.setdefault("joint_tests", []).extend(tests)
+                name = other
         state = win["state"]
         for e in win["effects"]:
             accepted_names.append(e["effect"])
@@ -207,10 +262,14 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     res.state = state
     res.residual["after"] = {"train": group_rms(prob, state, prob.train), "held": group_rms(prob, state, prob.held)}
     res.locate["after"] = locate(prob, state, "after")
-    # unexplained: groups still well above the noise floor on held-out data
+    # unexplained: groups still well above the noise floor on held-out data, and above what the
+    # simulation itself reproduces from initial states within the measurement noise
+    floor = chaos_floor(prob, state)
+    res.residual["reproducibility_floor"] = floor
     for g, v in res.residual["after"]["held"].items():
         b = res.residual["before"]["held"][g]
-        if v > UNEXPLAINED_RATIO and (b ** 2 - 1) > 0 and (v ** 2 - 1) / (b ** 2 - 1) > 0.2:
+        lim = UNEXPLAINED_RATIO * np.sqrt(1.0 + floor.get(g, 0.0) ** 2)
+        if v > lim and (b ** 2 - 1) > 0 and (v ** 2 - 1) / (b ** 2 - 1) > 0.2:
             where = [c for c in res.locate["after"]["channels"] if c["channel"].startswith(
                 {"q": "joint", "obj": "obj", "tac": "taxel"}[g])][:4]
             res.unexplained.append({"group": g, "held_rms_norm": v, "before": b,

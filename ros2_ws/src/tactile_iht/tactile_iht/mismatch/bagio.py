@@ -18,8 +18,9 @@ def from_bag(path: str | Path) -> Recording:
     js, cmd = bag.joints(C.TOPIC_JOINT_STATES), bag.joints(C.TOPIC_JOINT_CMD)
     if js.names and set(js.names) != set(C.JOINT_NAMES):
         raise RecordingError(f"{path}: joint names {list(js.names)} do not match the contract {list(C.JOINT_NAMES)}")
-    to_s = lambda ns: np.asarray(ns, np.int64) * 1e-9
-    t0 = float(to_s(js.stamp_ns[:1])[0]) if len(js) else 0.0
+    ns0 = int(js.stamp_ns[0]) if len(js) else 0
+    to_s = lambda ns: (np.asarray(ns, np.int64) - ns0) * 1e-9   # integer offset first: float64 keeps ns
+    t0 = 0.0
     rec = Recording(name=Path(path).stem, t_cmd=to_s(cmd.stamp_ns) - t0, q_cmd=cmd.position,
                     t_js=to_s(js.stamp_ns) - t0, q=js.position, qd=js.velocity, effort=js.effort,
                     joint_names=tuple(js.names) or C.JOINT_NAMES, meta=dict(bag.labels))
@@ -40,3 +41,35 @@ def load_any(path: str | Path) -> Recording:
     if p.suffix == ".npz":
         return Recording.load(p)
     return from_bag(p)
+
+
+def to_bag(rec: Recording, path: str | Path, t0_ns: int = 1_700_000_000_000_000_000,
+           labels: dict | None = None) -> Path:
+    """Write a Recording as a rosbag2 (MCAP) directory with the contract's topics (receive time
+    = stamp + 1 ms). NaN-free arrays are written as they are; NaN joint samples are skipped."""
+    from ..io import BagWriter, qos_dict
+    from ..io import synth
+    from ..io.types import TOPIC_TYPES
+    ns = lambda t: int(t0_ns + round(float(t) * 1e9))
+    sensor, cmd_q = [qos_dict("best_effort", depth=5)], [qos_dict("reliable", depth=1)]
+    with BagWriter(path, custom_data={"object": rec.meta.get("object", "none"), **(labels or {})}) as w:
+        w.add_topic(C.TOPIC_JOINT_STATES, TOPIC_TYPES[C.TOPIC_JOINT_STATES], sensor)
+        w.add_topic(C.TOPIC_JOINT_CMD, TOPIC_TYPES[C.TOPIC_JOINT_CMD], cmd_q)
+        for t, q in zip(rec.t_cmd, rec.q_cmd):
+            w.write(C.TOPIC_JOINT_CMD, synth.joint_state_cdr(ns(t), q, names=rec.joint_names), ns(t) + 1_000_000)
+        for k, t in enumerate(rec.t_js):
+            if np.all(np.isfinite(rec.q[k])):
+                qd = rec.qd[k] if np.all(np.isfinite(rec.qd[k])) else ()
+                ef = rec.effort[k] if np.all(np.isfinite(rec.effort[k])) else ()
+                w.write(C.TOPIC_JOINT_STATES, synth.joint_state_cdr(ns(t), rec.q[k], qd, ef, names=rec.joint_names),
+                        ns(t) + 1_000_000)
+        if rec.has_object:
+            w.add_topic(C.TOPIC_OBJECT_POSE, TOPIC_TYPES[C.TOPIC_OBJECT_POSE], sensor)
+            for t, p, q in zip(rec.t_pose, rec.obj_pos, rec.obj_quat):
+                w.write(C.TOPIC_OBJECT_POSE, synth.pose_cdr(ns(t), p, (q[1], q[2], q[3], q[0])), ns(t) + 1_000_000)
+        if rec.has_tactile:
+            w.add_topic(C.TOPIC_RESKIN_RAW, TOPIC_TYPES[C.TOPIC_RESKIN_RAW], sensor)
+            temp = np.full(16, 30.0)
+            for t, f in zip(rec.t_tac, rec.field):
+                w.write(C.TOPIC_RESKIN_RAW, synth.raw_cloud_cdr(ns(t), f, temp), ns(t) + 1_000_000)
+    return Path(path)

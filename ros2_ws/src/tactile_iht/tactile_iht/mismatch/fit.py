@@ -14,6 +14,14 @@ from .signatures import n_eff
 GROUPS = ("q", "obj", "tac")
 
 
+def key_of(obj) -> bytes:
+    """Cheap exact key of a parameter dataclass (for rollout / held-out caches)."""
+    parts = []
+    for k, v in obj.__dict__.items():
+        parts.append(k.encode() + (b"N" if v is None else np.asarray(v, float).tobytes()))
+    return b"|".join(parts)
+
+
 class Problem:
     """Training and held-out recordings of one scene, with per-channel noise scales from the
     baseline replay (the tool's estimate, never the generator's)."""
@@ -32,13 +40,13 @@ class Problem:
         for c in chans:
             keys, uniq = [], []
             for st in states:
-                k = repr(st.engine.__dict__)
+                k = key_of(st.engine)
                 if k not in keys:
                     keys.append(k)
                     uniq.append(st.engine)
             sims = c.rep.run(uniq)
             self.evals += len(uniq)
-            out.append([sims[keys.index(repr(st.engine.__dict__))] for st in states])
+            out.append([sims[keys.index(key_of(st.engine))] for st in states])
         return out
 
     def blocks(self, c: Channel, sim, st: State, cache=None) -> dict[str, np.ndarray]:
@@ -127,9 +135,9 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
             sims = prob.simulate(prob.train, states)
         else:
             sims = getattr(prob, "_base_sims", None)
-            if sims is None or prob._base_key != repr(base.engine.__dict__):
+            if sims is None or prob._base_key != key_of(base.engine):
                 sims0 = prob.simulate(prob.train, [base])
-                prob._base_sims, prob._base_key = sims0, repr(base.engine.__dict__)
+                prob._base_sims, prob._base_key = sims0, key_of(base.engine)
                 prob._cache = {}
             sims = [[s[0]] * len(states) for s in prob._base_sims]
         cache = getattr(prob, "_cache", {}) if not engine else {}
@@ -195,7 +203,7 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
 def held_rss(prob: Problem, st: State) -> float:
     if not prob.held:
         return float("nan")
-    key = repr(st.engine.__dict__) + repr(st.sensor.__dict__)
+    key = key_of(st.engine) + b"#" + key_of(st.sensor)
     if key in prob._held_cache:
         return prob._held_cache[key]
     sims = prob.simulate(prob.held, [st])

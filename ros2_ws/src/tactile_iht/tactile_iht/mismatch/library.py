@@ -90,7 +90,8 @@ LIBRARY: tuple[Effect, ...] = (
 BY_NAME = {e.name: e for e in LIBRARY}
 # Confusable pairs tested jointly (facts 3.4).
 CONFUSABLE = (("actuation_delay", "viscous"), ("actuation_delay", "sensor_delay"), ("coulomb", "backlash"),
-              ("tilt", "object_mass"), ("coulomb", "viscous"))
+              ("tilt", "object_mass"), ("coulomb", "viscous"), ("torque_scale", "backlash"), ("tilt", "backlash"),
+              ("tilt", "torque_scale"), ("viscous", "torque_scale"))
 
 # bounds of the internal-mass parameters differ per parameter
 PARAM_BOUNDS = {"internal_mass": (np.array([0.0, 0.5]), np.array([0.2, 20.0]), np.array([0.01, 0.5]), np.array([0.0, 3.0]))}
@@ -106,3 +107,10 @@ def bounds(e: Effect) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 def available(e: Effect, has_object: bool, has_tactile: bool) -> bool:
     return ("object" not in e.needs or has_object) and ("tactile" not in e.needs or has_tactile)
+
+
+def tied(e: Effect) -> Effect:
+    """A per-joint effect with one value shared by every joint: the cheap screening fit."""
+    from dataclasses import replace
+    return replace(e, params=(f"{e.params[0].split('[')[0]}[all joints]",), per_joint=False,
+                   set=lambda st, th, e=e: e.set(st, np.full(16, float(th[0]))))

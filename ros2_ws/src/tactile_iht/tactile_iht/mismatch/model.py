@@ -18,7 +18,7 @@ from ..tactile.pointcloud import sample_object_cloud
 from ..tactile.skin import SkinConfig, SkinModel
 from .replay import EngineParams, Replayer, SimOut
 
-TAU0 = 0.005    # N*m: smoothing of the backlash side switch
+TAU0 = 0.002    # N*m: smoothing of the backlash side switch
 SIGMA_XT = 0.012  # m: the tool's cross-talk kernel width
 
 
@@ -93,11 +93,10 @@ class Channel:
         t = rec.t_js - sen.sensor_delay
         q = sim.at("q", t)
         if np.any(sen.backlash != 0):
-            qd = sim.at("qd", t)
-            s = np.asarray(st.engine.torque_scale)
-            u = rep.held_command(t - st.engine.act_delay)
-            tau = np.clip(s * (rep.kp * (u - q) - rep.kd * qd), -s * rep.tau_max, s * rep.tau_max)
-            q = q - sen.backlash * np.tanh(tau / TAU0)
+            # the link rests on the side of the gap the transmitted load pushes it to
+            tau = sim.link_torque(rep.idx.dof_hand)
+            k = np.clip(np.searchsorted(sim.t, t), 0, len(sim.t) - 1)
+            q = q - sen.backlash * np.tanh(tau[k] / TAU0)
         out["q"] = q
         if rec.has_object:
             out["obj_pos"] = sim.at("obj_pos", rec.t_pose)
@@ -139,9 +138,11 @@ class Channel:
 
 def noise_floor(r: np.ndarray, floor: float) -> np.ndarray:
     """Per-column white-noise std of a residual from its second differences (smooth mismatch
-    cancels): var(d2 r) = 6 sigma^2."""
+    cancels; var(d2 r) = 6 sigma^2), robustly (MAD), so the kinks a dynamic mismatch leaves at the
+    20 Hz command steps do not inflate it."""
     d2 = np.diff(r, 2, axis=0)
-    return np.maximum(np.sqrt(np.mean(d2 ** 2, axis=0) / 6.0), floor)
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0) * 1.4826
+    return np.maximum(mad / np.sqrt(6.0), floor)
 
 
 FLOORS = {"q": C.RAD_PER_TICK / np.sqrt(12), "obj": 2e-5, "tac": 5e-8}

@@ -26,6 +26,8 @@ from .recording import Recording
 
 V0 = 0.02            # rad/s: the tool's Coulomb regularisation velocity
 DORMANT_MASS = 1e-6  # kg
+DORMANT_HZ = 30.0    # a dormant internal mass sits on a stiff spring (never reaches its travel limit)
+PREROLL_S = 0.2
 
 
 @dataclass
@@ -71,6 +73,11 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
     model = spec.compile()
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
+    if cfg.object != "none":
+        j = model.joint("mm_internal_slide").id
+        w = 2 * np.pi * DORMANT_HZ
+        model.jnt_stiffness[j] = DORMANT_MASS * w ** 2
+        model.dof_damping[model.jnt_dofadr[j]] = 2 * 0.7 * DORMANT_MASS * w
     if cfg.object != "none" and any(cfg.com_offset):
         model.body_ipos[idx.obj_body] += np.asarray(cfg.com_offset, dtype=np.float64)
         mujoco.mj_setConst(model, mujoco.MjData(model))
@@ -96,14 +103,28 @@ class Replayer:
         self.t_grid = self.t0 + self.dt * np.arange(1, self.nstep + 1)
         self.datas = [mujoco.MjData(m) for _ in range(max(1, nthread))]
         d = self.datas[0]
-        q0 = np.array([np.interp(self.t0, rec.t_js[np.isfinite(rec.q[:, j])], rec.q[np.isfinite(rec.q[:, j]), j])
-                       for j in range(16)])
+        # initial state: the median of the first 50 ms if the hand is at rest there (denoises the
+        # encoder and mocap readings), else the first sample
+        first = rec.t_js <= self.t0 + 0.05
+        still = np.nanmax(np.nanstd(rec.q[first], axis=0)) < 5e-4
+        q0 = np.nanmedian(rec.q[first], axis=0) if still else np.array(
+            [np.interp(self.t0, rec.t_js[np.isfinite(rec.q[:, j])], rec.q[np.isfinite(rec.q[:, j]), j]) for j in range(16)])
         pos = quat = None
         if rec.has_object:
-            pos = np.array([np.interp(self.t0, rec.t_pose, rec.obj_pos[:, k]) for k in range(3)])
+            fp = rec.t_pose <= rec.t_pose[0] + 0.05
+            pos = np.median(rec.obj_pos[fp], axis=0) if still else rec.obj_pos[0]
             quat = rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))]
         reset_data(m, d, q0, pos, quat)
         self.q0 = q0
+        d.ctrl[self.idx.act_hand] = rec.q_cmd[0]
+        # contact solver warm start: from holding the first command for PREROLL_S (the recording
+        # starts at rest); the replay itself starts from the measured state
+        dw = mujoco.MjData(m)
+        reset_data(m, dw, q0, pos, quat)
+        dw.ctrl[self.idx.act_hand] = rec.q_cmd[0]
+        if rec.has_object:
+            mujoco.mj_step(m, dw, int(round(PREROLL_S / m.opt.timestep)))
+        self.warmstart = dw.qacc_warmstart.copy()
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.state0 = np.zeros(mujoco.mj_stateSize(m, spec))
         mujoco.mj_getState(m, d, self.state0, spec)
@@ -114,12 +135,11 @@ class Replayer:
 
     # ------------------------------------------------------------------------------------------
     def held_command(self, t: np.ndarray) -> np.ndarray:
-        """Zero-order hold of the recorded targets at times t. (n, 16)."""
+        """Zero-order hold of the recorded targets at times t. (n, 16). Before the first recorded
+        command the first command is assumed (the hand was holding it: a recording starts at rest)."""
         rec = self.rec
         k = np.searchsorted(rec.t_cmd, t, side="right") - 1
-        u = rec.q_cmd[np.clip(k, 0, len(rec.t_cmd) - 1)].copy()
-        u[k < 0] = self.q0
-        return u
+        return rec.q_cmd[np.clip(k, 0, len(rec.t_cmd) - 1)].copy()
 
     def control(self, act_delay: float) -> np.ndarray:
         """(nstep, nu) controls; step k integrates from t_grid[k] - dt."""
@@ -161,22 +181,37 @@ class Replayer:
             mi = max(p.internal_mass, DORMANT_MASS)
             m.body_mass[self.internal_body] = mi
             m.body_inertia[self.internal_body] = 0.4 * mi * 0.003 ** 2
-            m.jnt_stiffness[self.internal_jnt] = mi * (2 * np.pi * p.internal_freq) ** 2 if p.internal_mass > 0 else 0.0
-            m.dof_damping[m.jnt_dofadr[self.internal_jnt]] = 2 * 0.1 * mi * 2 * np.pi * p.internal_freq if p.internal_mass > 0 else 0.0
+            f = p.internal_freq if p.internal_mass > 0 else DORMANT_HZ
+            m.jnt_stiffness[self.internal_jnt] = mi * (2 * np.pi * f) ** 2
+            m.dof_damping[m.jnt_dofadr[self.internal_jnt]] = 2 * (0.1 if p.internal_mass > 0 else 0.7) * mi * 2 * np.pi * f
         return m
 
-    def run(self, params: list[EngineParams]) -> list["SimOut"]:
+    def perturbed_states(self, n: int, sigma_q: float = 5e-5, sigma_pos: float = 1e-4, seed: int = 0) -> np.ndarray:
+        """(n, nstate) initial states within the measurement noise of the recorded initial state."""
+        rng = np.random.default_rng(seed)
+        m = self.base
+        out = np.tile(self.state0, (n, 1))
+        for i in range(n):
+            out[i, 1 + self.idx.qpos_hand] += rng.normal(0, sigma_q, 16)
+            if self.rec.has_object:
+                a = 1 + self.idx.obj_qpos
+                out[i, a:a + 3] += rng.normal(0, sigma_pos, 3)
+        return out
+
+    def run(self, params: list[EngineParams], state0: np.ndarray | None = None) -> list["SimOut"]:
         models = [self.model_for(p) for p in params]
         delays = sorted({round(p.act_delay, 9) for p in params})
         ctrls = {d: self.control(d) for d in delays}
         control = np.stack([ctrls[round(p.act_delay, 9)] for p in params])
-        state, _ = mujoco.rollout.rollout(models, self.datas, self.state0[None], control)
+        init = self.state0[None] if state0 is None else state0
+        state, _ = mujoco.rollout.rollout(models, self.datas, init, control, initial_warmstart=self.warmstart[None])
         nq, nv = self.base.nq, self.base.nv
         out = []
         for i in range(len(params)):
             qpos = state[i, :, 1:1 + nq]
             qvel = state[i, :, 1 + nq:1 + nq + nv]
-            o = SimOut(t=self.t_grid, q=qpos[:, self.idx.qpos_hand], qd=qvel[:, self.idx.dof_hand])
+            o = SimOut(t=self.t_grid, q=qpos[:, self.idx.qpos_hand], qd=qvel[:, self.idx.dof_hand],
+                       qpos=qpos, qvel=qvel, model=models[i])
             if self.rec.has_object:
                 a = self.idx.obj_qpos
                 o.obj_pos, o.obj_quat = qpos[:, a:a + 3], qpos[:, a + 3:a + 7]
@@ -195,6 +230,28 @@ class SimOut:
     obj_quat: np.ndarray | None = None
     obj_linvel: np.ndarray | None = None
     obj_angvel_body: np.ndarray | None = None
+    qpos: np.ndarray | None = None       # (n, nq) full state, for inverse dynamics
+    qvel: np.ndarray | None = None
+    model: mujoco.MjModel | None = None
+    _link_tau: np.ndarray | None = None
+
+    def link_torque(self, hand_dofs: np.ndarray) -> np.ndarray:
+        """(n, 16) N*m: torque each hand joint transmits to the links beyond it (inverse dynamics
+        of the rollout minus the joint's own armature and damping): the load that decides on which
+        side of a backlash gap the link rests."""
+        if self._link_tau is None:
+            m = self.model
+            d = mujoco.MjData(m)
+            dt = m.opt.timestep
+            qacc = np.gradient(self.qvel, dt, axis=0)
+            out = np.empty((len(self.t), len(hand_dofs)))
+            arm, dmp = m.dof_armature[hand_dofs], m.dof_damping[hand_dofs]
+            for k in range(len(self.t)):
+                d.qpos[:], d.qvel[:], d.qacc[:] = self.qpos[k], self.qvel[k], qacc[k]
+                mujoco.mj_inverse(m, d)
+                out[k] = d.qfrc_inverse[hand_dofs] - arm * qacc[k, hand_dofs] - dmp * self.qvel[k, hand_dofs]
+            self._link_tau = out
+        return self._link_tau
 
     def at(self, name: str, t: np.ndarray) -> np.ndarray:
         """Linear interpolation of a (n, ...) output to times t."""

@@ -68,16 +68,21 @@ def truth_model(scenario: str, effects: dict) -> tuple[mujoco.MjModel, SceneConf
         if "coulomb" in effects and i in _joints(effects["coulomb"]):
             j.frictionloss = float(effects["coulomb"]["Fc"])
         if "viscous" in effects and i in _joints(effects["viscous"]):
-            j.damping = j.damping + float(effects["viscous"]["b"])
+            dmp = np.array(j.damping, float)   # polynomial damping coefficients: add to the linear term
+            dmp[0] += float(effects["viscous"]["b"])
+            j.damping = dmp
         if "joint_stiffness" in effects and i in _joints(effects["joint_stiffness"]):
-            j.stiffness = float(effects["joint_stiffness"]["k"])
+            j.stiffness = [float(effects["joint_stiffness"]["k"]), 0.0, 0.0]
             j.springref = float(C.HOME_POSE[i])
         if "backlash" in effects and i in _joints(effects["backlash"]):
             beta = float(effects["backlash"]["beta"])
             body = j.parent
             pj = body.add_joint(name=f"truth_play_{i}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(j.axis),
                                 range=[-beta, beta], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                                armature=2e-4, damping=2e-4)
+                                armature=1e-5, damping=1e-4)
+            # a stiff stop (gear teeth): MuJoCo's default soft limit sags under load on a light link
+            pj.solref_limit = [2 * cfg.timestep, 1.0]
+            pj.solimp_limit = [0.99, 0.999, 0.001, 0.5, 2.0]
             extra["play_joints"][i] = pj.name
     if "tilt" in effects:
         r = Rotation.from_euler("xy", [effects["tilt"]["ax"], effects["tilt"]["ay"]])
@@ -189,10 +194,13 @@ def generate(scenario: str, effects: dict, seed: int, duration: float = 20.0, ki
         amp = 0.45
         reset_data(model, data, center)
     t_cmd, q_cmd = commands(kind, duration, rng, center, amp)
+    # the recording starts at rest: pre-roll at the first target (settles under gravity / on the
+    # grasp, fills the actuators' delay history)
     if scenario == "free":
         reset_data(model, data, q_cmd[0])
-    for i, adr in extra["play_qpos"].items():   # start with the play taken up by gravity
-        data.qpos[adr] = 0.0
+    data.ctrl[idx.act_hand] = q_cmd[0] * extra["gear"]
+    mujoco.mj_step(model, data, int(round(0.6 / model.opt.timestep)))
+    data.time = 0.0
     n = int(np.ceil(duration / dt))
     nq_hand = idx.qpos_hand
     T = np.zeros(n + 1)
