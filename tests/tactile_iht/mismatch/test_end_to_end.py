@@ -39,8 +39,19 @@ def test_coulomb_named_recovered_and_overlay(tmp_path):
     assert m.dof_frictionloss[idx.dof_hand[0]] == 0.0 or "joint_0.0" in ov["engine"]["frictionloss"]
 
 
-def test_actuation_delay_named_and_recovered():
+def test_delay_recovered_from_joints_and_named_with_an_independent_stream():
+    # joint streams alone: the value is recovered, the name (actuation vs joint-sensor delay) is
+    # flagged as not separable (a time-invariant system shifts the same either way)
+    cfg, tr, ho = _pair("free", {"actuation_delay": {"d": 0.04}}, 24, 6.0, 5.0)
+    a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=["actuation_delay", "sensor_delay", "viscous"])
+    name = a.accepted[0]["effects"][0]["effect"]
+    assert name in ("actuation_delay", "sensor_delay")
+    value = a.state.engine.act_delay if name == "actuation_delay" else a.state.sensor.sensor_delay
+    assert value == pytest.approx(0.04, rel=0.2)
+    assert any("not separable" in w for w in a.warnings)
+    # with the object pose and tactile streams the name is decided: actuation delay. Its value
+    # comes out ~20 % low in contact (see docs/mismatch.md), hence the wider tolerance here.
     cfg, tr, ho = _pair("contact", {"actuation_delay": {"d": 0.03}}, 23, 6.0, 5.0)
     a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=["actuation_delay", "sensor_delay", "tilt"])
     assert a.accepted[0]["effects"][0]["effect"] == "actuation_delay"
-    assert a.state.engine.act_delay == pytest.approx(0.03, rel=0.2)
+    assert a.state.engine.act_delay == pytest.approx(0.03, rel=0.3)

@@ -18,6 +18,7 @@ from .signatures import lag_xcorr, ljung_box_p, psd_peak, reversal_ratio
 
 DBIC_MAX = -10.0      # accept only if Delta BIC (n_eff-corrected) is below this
 HELD_GAIN_MIN = 0.05  # and the held-out residual energy falls by at least 5 %
+LATER_GAIN_MIN = 0.10  # a second/third effect must earn more: model-form error of the first is not a new effect
 Z95 = 1.96
 UNEXPLAINED_RATIO = 1.5  # normalised residual RMS (1 = noise floor) above which a group is "not explained"
 
@@ -58,8 +59,12 @@ def _summary(f: FitResult, effects: list[Effect]) -> dict:
             "held_gain": f.held_gain}
 
 
-def _passes(s: dict) -> bool:
-    return s["dbic"] < DBIC_MAX and s["held_gain"] >= HELD_GAIN_MIN and all(e["ci_excludes_null"] for e in s["effects"])
+def _passes(s: dict, floor_rss: float = 0.0, gain_min: float = HELD_GAIN_MIN) -> bool:
+    """The acceptance gates: n_eff-corrected BIC, held-out gain (also larger than what the
+    simulation cannot reproduce of itself), interval excluding the no-effect value."""
+    gain_abs = s["held_rss_before"] - s["held_rss_after"]
+    return (s["dbic"] < DBIC_MAX and s["held_gain"] >= gain_min and gain_abs > floor_rss
+            and all(e["ci_excludes_null"] for e in s["effects"]))
 
 
 def _x0(prob: Problem, e: Effect) -> np.ndarray | None:
@@ -156,7 +161,9 @@ def chaos_floor(prob: Problem, st: State, n: int = 3) -> dict[str, float]:
             r0 = c.residual(p0)
             for g in r:
                 acc.setdefault(g, []).append(((r[g] - r0[g]) / prob.sigma[g]).ravel())
-    return {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
+    out = {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
+    out["_rss"] = float(sum(np.sum(np.concatenate(v) ** 2) for v in acc.values()) / n)
+    return out
 
 
 def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], progress=print,
@@ -181,7 +188,14 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     base = State()
     res.residual["before"] = {"train": group_rms(prob, base, prob.train), "held": group_rms(prob, base, prob.held)}
     res.locate["before"] = locate(prob, base, "before")
+    floor0 = chaos_floor(prob, base)
+    floor_rss = floor0.pop("_rss")
+    res.residual["reproducibility_floor"] = floor0
     cands = [e for e in LIBRARY if available(e, has_obj, has_tac) and (only is None or e.name in only)]
+    lim = {g: UNEXPLAINED_RATIO * np.sqrt(1.0 + floor0.get(g, 0.0) ** 2) for g in res.residual["before"]["held"]}
+    if all(v <= lim[g] for g, v in res.residual["before"]["held"].items()):
+        progress("[mismatch] held-out residual is within the noise and the simulation's own reproducibility: nothing to explain")
+        cands = []
     skip = [e.name for e in cands if e.name in rep and "no " in rep[e.name]]
     cands = [e for e in cands if e.name not in skip]
     state, accepted_names = base, []
@@ -218,7 +232,8 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
         summaries.update(round_s)
         if rnd == 0:
             res.candidates = [{k: v for k, v in s.items() if k != "state"} for s in round_s.values()]
-        ok = sorted((s for s in round_s.values() if _passes(s)), key=lambda s: s["dbic"])
+        gmin = HELD_GAIN_MIN if rnd == 0 else LATER_GAIN_MIN
+        ok = sorted((s for s in round_s.values() if _passes(s, floor_rss, gmin)), key=lambda s: s["dbic"])
         if not ok:
             break
         win = ok[0]
@@ -228,7 +243,7 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             if name not in (pa, pb):
                 continue
             other = pb if name == pa else pa
-            if other not in round_s or not _passes(round_s[other]) or other in accepted_names:
+            if other not in round_s or not _passes(round_s[other], floor_rss, gmin) or other in accepted_names:
                 continue
             ea, eb = BY_NAME[name], BY_NAME[other]
             x0 = np.concatenate([_vals(win, ea), _vals(round_s[other], eb)])
@@ -265,6 +280,7 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     # unexplained: groups still well above the noise floor on held-out data, and above what the
     # simulation itself reproduces from initial states within the measurement noise
     floor = chaos_floor(prob, state)
+    floor.pop("_rss")
     res.residual["reproducibility_floor"] = floor
     for g, v in res.residual["after"]["held"].items():
         b = res.residual["before"]["held"][g]
