@@ -129,8 +129,10 @@ def test_raw_sim_graph_rates_policy_and_clean_shutdown(steady_ckpt, tmp_path):
 
 def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
     out = tmp_path / "run"
+    # --fast: as fast as possible, the sim waiting for the policy at every control boundary
     r = subprocess.run([sys.executable, "-m", "iht_bringup.sim_graph", "--checkpoint", str(ckpt), "--episode-s", "2",
-                        "--out", str(out), "--param", "policy_node.ramp_s:=0.5", "--param", "policy_node.settle_s:=0.0"],
+                        "--fast", "--out", str(out), "--param", "policy_node.ramp_s:=0.5",
+                        "--param", "policy_node.settle_s:=0.0", "--param", "policy_node.stats_path:=" + str(tmp_path / "ticks.json")],
                        capture_output=True, text=True, timeout=120)
     text = r.stdout + r.stderr
     assert r.returncode == 0, text
@@ -140,6 +142,10 @@ def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
     assert s["policy_time_s"] >= 1.9
     assert s["displacement_m"] == pytest.approx(s["end_pos"][1] - s["start_pos"][1])
     assert (out / "logs" / "sim_node.log").exists()
+    # lockstep: the policy decided at every 1/20 s of the episode, none held for stale input
+    ticks = json.loads((tmp_path / "ticks.json").read_text())
+    assert ticks["holds"] == {"stale": 0, "nonfinite": 0}
+    assert len(ticks["wall_s"]) >= 40
 
 
 def test_sim_graph_bad_input(ckpt, tmp_path, capsys):

@@ -89,6 +89,7 @@ class SimNode(Node):
         self._cmd_stamp = -np.inf           # newest command stamp, s (lockstep)
         self._cmd_event = threading.Event()
         self._lockstep_timeouts = 0
+        self._last_msgs: dict = {}          # publisher -> last message (lockstep start-up re-send)
         self._bad_cmds = 0
         self._last_bad = ""
         self._reset_req = threading.Event()
@@ -138,6 +139,7 @@ class SimNode(Node):
             s = tick.tactile
             msg = raw_cloud(stamp, s.field, s.temperature) if s.field is not None else tactile_cloud(stamp, s.signs)
             self.pub_tac.publish(msg)
+            self._last_msgs[self.pub_tac] = msg
             if self.pub_model is not None:
                 self.pub_model.publish(tactile_cloud(stamp, s.clean_signs))
             self._counts["tactile"] += 1
@@ -149,13 +151,17 @@ class SimNode(Node):
             x, y, z, w = (float(v) for v in wxyz_to_xyzw(tick.pose.quat))
             p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w = x, y, z, w
             self.pub_pose.publish(p)
+            self._last_msgs[self.pub_pose] = p
             self._counts["pose"] += 1
         # Joint state, then /clock, last: the policy ticks on the first of them that reaches a
         # control boundary, and finds every other sample stamped with this step already sent.
         j = tick.joints
-        self.pub_js.publish(joint_state_msg(stamp, j.q, j.qd, j.tau))
+        js = joint_state_msg(stamp, j.q, j.qd, j.tau)
+        self.pub_js.publish(js)
         self._counts["joint_states"] += 1
-        self.pub_clock.publish(Clock(clock=stamp))
+        clock = Clock(clock=stamp)
+        self.pub_clock.publish(clock)
+        self._last_msgs[self.pub_js], self._last_msgs[self.pub_clock] = js, clock
 
     def _run(self) -> None:
         """Step, publish, sleep to the next deadline; resynchronise after a stall of > 0.1 s."""
@@ -211,13 +217,21 @@ class SimNode(Node):
         # Before the first command the policy may still be loading: wait longer for it.
         first = not np.isfinite(self._cmd_stamp)
         give_up = time.monotonic() + (LOCKSTEP_FIRST_WAIT_S if first else self.cfg.lockstep_timeout_s)
+        next_resend = time.monotonic() + 0.2
         while not self._stop.is_set():
             with self._lock:
                 if self._cmd_stamp >= t_boundary - 1e-6:
                     return
-            if time.monotonic() >= give_up:
+            now = time.monotonic()
+            if now >= give_up:
                 self._lockstep_timeouts += 1
                 return
+            if first and now >= next_resend:
+                # Nodes that start after the world (best-effort topics, no history) would never
+                # see a sample while time stands still: re-send the latest ones, same stamps.
+                for pub, msg in list(self._last_msgs.items()):
+                    pub.publish(msg)
+                next_resend = now + 0.2
             self._cmd_event.wait(0.005)
             self._cmd_event.clear()
 

@@ -177,12 +177,12 @@ class PolicyNode(Node):
     def _maybe_tick(self, at_least: float = -np.inf) -> None:
         now = max(self.get_clock().now().nanoseconds * 1e-9, at_least)
         k = int(np.floor(now * self.cfg.rate_hz + 1e-6))
-        if k > self.last_k:
+        if k > self.last_k and self._tick(now):
             self.last_k = k
-            self._tick(now)
 
-    def _tick(self, now: float) -> None:
-        """One control step at node time `now` (s); commands are stamped with it."""
+    def _tick(self, now: float) -> bool:
+        """One control step at node time `now` (s); commands are stamped with it. False while
+        waiting for inputs (the same boundary is tried again when the next sample arrives)."""
         w0 = time.perf_counter()
         stamp = stamp_from_seconds(now)
         age_q, age_t = now - self.q_t, (now - self.tac_t) if self.needs_tactile else 0.0
@@ -199,7 +199,7 @@ class PolicyNode(Node):
         step_ms = float("nan")
         if self.phase == "wait_inputs":
             if self.q is None or not fresh:
-                return
+                return False
             self.ramp = Ramp(self.q, self.rt.initial_pose, now, self.cfg.ramp_s, self.cfg.settle_s)
             self.phase = "ramp"
             self.get_logger().info(f"inputs present: ramping to the policy's initial pose over {self.cfg.ramp_s} s")
@@ -210,7 +210,7 @@ class PolicyNode(Node):
                 self.phase = "run"
                 self.t_run0 = now
                 self.get_logger().info("ramp done: policy running")
-            return
+            return True
         # phase run
         if not fresh:
             held = True
@@ -225,10 +225,9 @@ class PolicyNode(Node):
             s0 = time.perf_counter()
             res = self.rt.step(self.q, self.tac)
             step_ms = (time.perf_counter() - s0) * 1e3
-            if np.all(np.isfinite(res.target)) and np.all(np.isfinite(res.action)):
+            ok = bool(np.all(np.isfinite(res.target)) and np.all(np.isfinite(res.action)))
+            if ok:
                 self.target = res.target
-                self.pub_act.publish(joint_state_msg(stamp, res.action))
-                self.pub_z.publish(joint_state_msg(stamp, res.z_hat, names=C.EXTRINSICS_NAMES[:len(res.z_hat)]))
                 self.hold_reason = ""
             else:
                 held = True
@@ -236,8 +235,14 @@ class PolicyNode(Node):
                 self.rt.target = self.target.copy()  # the integrator must not carry NaN forward
                 self.hold_reason = "non-finite policy output"
                 self.get_logger().warning("holding the last target: non-finite policy output", throttle_duration_sec=1.0)
+        # The command first (the hand waits for it); the analysis topics after the measurement.
         self._publish_cmd(stamp, self.target)
-        self.ticks.append((w0, step_ms, (time.perf_counter() - w0) * 1e3, age_q, age_t, held))
+        tick_to_cmd_ms = (time.perf_counter() - w0) * 1e3
+        if not held:
+            self.pub_act.publish(joint_state_msg(stamp, res.action))
+            self.pub_z.publish(joint_state_msg(stamp, res.z_hat, names=C.EXTRINSICS_NAMES[:len(res.z_hat)]))
+        self.ticks.append((w0, step_ms, tick_to_cmd_ms, age_q, age_t, held))
+        return True
 
     # ------------------------------------------------------------------------------- reporting
     def _diagnostics(self) -> None:
