@@ -99,6 +99,7 @@ def main(argv=None) -> int:
         "wall_rates_hz": {t: mon.rate(t, w0, w1, clock="recv") for t in (
             C.TOPIC_JOINT_STATES, C.TOPIC_RESKIN_TACTILE if a.mode == "tactile" else C.TOPIC_RESKIN_RAW,
             C.TOPIC_OBJECT_POSE, C.TOPIC_CLOCK, C.TOPIC_JOINT_CMD)},
+        "sim_node_diagnostics": mon.diagnostics.get("sim_node: world", {}),
         "exit_codes": codes,
     }
     (out / "graph_latency.json").write_text(json.dumps(res, indent=2))
@@ -112,6 +113,9 @@ def main(argv=None) -> int:
     print(f"  policy network step     (ms) {f(res['policy_step_ms'])}")
     for n, d in res["cpu_percent"].items():
         print(f"  CPU {n:15s} (% core) {f(d)}")
+    sd = res["sim_node_diagnostics"]
+    print(f"  sim_node step + publish (ms) p50 {sd.get('step_ms_p50', 'nan')}  p99 {sd.get('step_ms_p99', 'nan')} "
+          f"(last 600 steps), pacing overruns {sd.get('overruns', 'nan')}")
     print("  wall rates (Hz): " + ", ".join(f"{t} {r:.1f}" for t, r in res["wall_rates_hz"].items()))
     print(f"  holds {res['holds']}, exit codes {codes}; full result: {out / 'graph_latency.json'}")
     return 0 if all(c == 0 for c in codes.values()) else 1

@@ -16,14 +16,14 @@ Sample times lie on the physics grid, so the 78 Hz and 240 Hz streams have uneve
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from .. import constants as C
 from ..tactile.pointcloud import sample_object_cloud
-from ..tactile.skin import SkinConfig, SkinModel, threshold
+from ..tactile.skin import SkinConfig, SkinModel, add_flip_noise, threshold
 from ..transforms import angular_velocity
 from .grasp import GraspResult, scripted_grasp
 from .objects import get_object
@@ -116,7 +116,7 @@ class Tick:
     pose: PoseSample | None = None
 
 
-def _field_model(seed: int):
+def _field_model():
     """The drivers' field model (raw mode), imported lazily so tactile mode never needs it."""
     from ..tactile.field_model import FieldModel, FieldModelConfig
     return FieldModel, FieldModelConfig
@@ -137,7 +137,7 @@ class World:
         self.field = None
         self._field_noise = None
         if self.cfg.tactile_mode == "raw":
-            FieldModel, FieldModelConfig = _field_model(self.cfg.seed)
+            FieldModel, FieldModelConfig = _field_model()
             fcfg = FieldModelConfig() if self.cfg.field_noise else FieldModelConfig(noise_t=[0.0, 0.0, 0.0])
             self.field = FieldModel(fcfg, seed=self.cfg.seed)
         self.episode = -1
@@ -224,7 +224,6 @@ class World:
         if self.field is not None:
             sample.field, sample.temperature = self.field.sample(cont.astype(np.float64))
         elif self.cfg.tactile_noise:
-            from ..tactile.skin import add_flip_noise
             sample.signs = add_flip_noise(clean, "s3_axis", self.skin.cfg.flip_prob, self.skin.rng)
         return sample
 
