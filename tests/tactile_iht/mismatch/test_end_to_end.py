@@ -37,6 +37,26 @@ def test_coulomb_named_recovered_and_overlay(tmp_path):
     idx = SceneIndex.of(m)
     assert m.dof_frictionloss[idx.dof_hand[1]] == pytest.approx(0.04, rel=0.2)
     assert m.dof_frictionloss[idx.dof_hand[0]] == 0.0 or "joint_0.0" in ov["engine"]["frictionloss"]
+    # the plain simulator with the overlay (native frictionloss) matches the held-out recording better
+    r0 = _plain_replay_rms(build_model(SceneConfig(object="none")), ho)
+    assert _plain_replay_rms(m, ho) < 0.3 * r0
+
+
+def _plain_replay_rms(m, rec):
+    import mujoco
+    import mujoco.rollout
+    idx = SceneIndex.of(m)
+    d = mujoco.MjData(m)
+    from tactile_iht.sim.scene import reset_data
+    reset_data(m, d, np.median(rec.q[:15], 0))
+    st = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, d, st, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    tg = np.arange(int(rec.duration * 300) + 2) / 300.0
+    u = rec.q_cmd[np.clip(np.searchsorted(rec.t_cmd, tg, side="right") - 1, 0, None)]
+    s, _ = mujoco.rollout.rollout(m, d, st, u[None])
+    q = s[0, :, 1:1 + m.nq][:, idx.qpos_hand]
+    qi = np.stack([np.interp(rec.t_js, tg + 1 / 300.0, q[:, j]) for j in range(16)], 1)
+    return float(np.sqrt(np.mean((rec.q - qi) ** 2)))
 
 
 def test_delay_recovered_from_joints_and_named_with_an_independent_stream():
