@@ -36,8 +36,10 @@ FREE_SINGLE = {
 PAIRS = [{"coulomb": {"Fc": 0.03}, "tilt": {"ax": 0.2, "ay": 0.0}},
          {"viscous": {"b": 0.03}, "torque_scale": {"s": 0.7}}]
 OOL = [{"joint_stiffness": {"k": 0.05}}, {"cogging": {"a": 0.02, "n": 24}}]
-CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.3}}, {"contact_friction": {"mu": 0.3}},
-                  {"saturation": {"L": 3e-5}}]
+CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.3}}, {"contact_friction": {"mu": 0.3}}]
+CONTACT_MORE = [{"sensor_delay": {"d": 0.03}}, {"saturation": {"L": 3e-5}}, {"sensor_hysteresis": {"h": 2e-6}},
+                {"drift": {"rate": 5e-7}}, {"object_mass": {"scale": 2.0}}, {"com_offset": {"c": [0.0, 0.0, 0.015]}},
+                {"internal_mass": {"m": 0.03, "f": 4.0}}]
 CONTACT_LIBRARY = ["actuation_delay", "sensor_delay", "tilt", "object_mass", "com_offset", "contact_friction",
                    "taxel_crosstalk", "sensor_hysteresis", "drift", "saturation"]
 
@@ -53,7 +55,11 @@ def estimate(a, name: str, truth: dict) -> tuple[float, float] | None:
              "actuation_delay": (e.act_delay, truth.get("d")), "sensor_delay": (s.sensor_delay, truth.get("d")),
              "taxel_crosstalk": (s.crosstalk, truth.get("c")),
              "saturation": (1 / s.inv_saturation if s.inv_saturation > 0 else np.inf, truth.get("L")),
-             "contact_friction": (e.pad_friction or 1.0, truth.get("mu"))}
+             "contact_friction": (e.pad_friction or 1.0, truth.get("mu")),
+             "sensor_hysteresis": (s.hysteresis, truth.get("h")), "drift": (s.drift, truth.get("rate")),
+             "object_mass": (e.mass_scale, truth.get("scale")),
+             "com_offset": (float(np.linalg.norm(e.com_offset)), float(np.linalg.norm(truth.get("c", [0])))),
+             "internal_mass": (e.internal_mass, truth.get("m"))}
     if name not in table or table[name][1] is None:
         return None
     return float(table[name][0]), float(table[name][1])
@@ -76,6 +82,7 @@ def cases(quick: bool):
         for name, ps in FREE_SINGLE.items():
             out.append(("single", "free", {name: ps[m]}, 200 + 10 * m + len(out)))
     out += [("pair", "free", p, 400 + i) for i, p in enumerate(PAIRS)]
+    out += [("single", "contact", p, 800 + i) for i, p in enumerate(CONTACT_MORE)]
     return out
 
 
@@ -84,12 +91,16 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--budget-s", type=float, default=1150.0)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--only-more", action="store_true",
+                    help="only the additional contact-scene singles (sensor delay, saturation, hysteresis, drift, object mass, COM, internal mass)")
+    ap.add_argument("--skip-more", type=int, default=0, help="with --only-more: skip the first N of them")
     args = ap.parse_args()
     root = Path(args.out or tempfile.mkdtemp(prefix="mismatch_bench_"))
     (root / "recordings").mkdir(parents=True, exist_ok=True)
     (root / "labels").mkdir(exist_ok=True)
     rows, t_start = [], time.time()
-    for kind, scen, eff, seed in cases(args.quick):
+    todo = [c for c in cases(False) if c[3] >= 800 + args.skip_more] if args.only_more else cases(args.quick)
+    for kind, scen, eff, seed in todo:
         if time.time() - t_start > args.budget_s:
             rows.append({"kind": kind, "scenario": scen, "truth": list(eff), "skipped": True})
             continue

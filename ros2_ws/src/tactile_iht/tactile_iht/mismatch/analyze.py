@@ -56,14 +56,17 @@ def _summary(f: FitResult, effects: list[Effect]) -> dict:
                     "significant": [e.params[i] for i in sig], "ci_excludes_null": bool(sig)})
     return {"effects": out, "dbic": f.dbic, "n": f.n, "n_eff": f.n_eff, "train_rss_before": f.rss0,
             "train_rss_after": f.rss, "held_rss_before": f.held_rss0, "held_rss_after": f.held_rss,
-            "held_gain": f.held_gain}
+            "held_gain": f.held_gain, "held_groups_before": f.blocks.get("held_before", {}),
+            "held_groups_after": f.blocks.get("held_after", {})}
 
 
-def _passes(s: dict, floor_rss: float = 0.0, gain_min: float = HELD_GAIN_MIN) -> bool:
-    """The acceptance gates: n_eff-corrected BIC, held-out gain (also larger than what the
-    simulation cannot reproduce of itself), interval excluding the no-effect value."""
-    gain_abs = s["held_rss_before"] - s["held_rss_after"]
-    return (s["dbic"] < DBIC_MAX and s["held_gain"] >= gain_min and gain_abs > floor_rss
+def _passes(s: dict, floor_rss: dict | None = None, gain_min: float = HELD_GAIN_MIN) -> bool:
+    """The acceptance gates: n_eff-corrected BIC, held-out gain (in some channel group also larger
+    than what the simulation cannot reproduce of itself there), interval excluding the no-effect value."""
+    b, a = s.get("held_groups_before", {}), s.get("held_groups_after", {})
+    floor_rss = floor_rss or {}
+    above = any(b[g] - a[g] > floor_rss.get(g, 0.0) for g in b if g != "_all" and g in a) if b else True
+    return (s["dbic"] < DBIC_MAX and s["held_gain"] >= gain_min and above
             and all(e["ci_excludes_null"] for e in s["effects"]))
 
 
@@ -162,7 +165,7 @@ def chaos_floor(prob: Problem, st: State, n: int = 3) -> dict[str, float]:
             for g in r:
                 acc.setdefault(g, []).append(((r[g] - r0[g]) / prob.sigma[g]).ravel())
     out = {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
-    out["_rss"] = float(sum(np.sum(np.concatenate(v) ** 2) for v in acc.values()) / n)
+    out["_rss"] = {g: float(np.sum(np.concatenate(v) ** 2) / n) for g, v in acc.items()}
     return out
 
 

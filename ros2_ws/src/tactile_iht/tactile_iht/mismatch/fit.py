@@ -195,18 +195,27 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
     se[np.all(J == 0, axis=0)] = np.inf     # no sensitivity: not identifiable from this data
     dbic = neff * np.log(max(cur, 1e-300) / max(rss0, 1e-300)) + k * np.log(neff)
     # held-out
-    h0 = held_rss(prob, base)
-    h1 = held_rss(prob, st)
-    return FitResult(tuple(e.name for e in effects), theta, se, rss0, cur, n, neff, float(dbic), h0, h1, st)
+    g0, g1 = held_groups(prob, base), held_groups(prob, st)
+    return FitResult(tuple(e.name for e in effects), theta, se, rss0, cur, n, neff, float(dbic), g0["_all"], g1["_all"], st,
+                     blocks={"held_before": g0, "held_after": g1})
 
 
 def held_rss(prob: Problem, st: State) -> float:
+    return held_groups(prob, st)["_all"]
+
+
+def held_groups(prob: Problem, st: State) -> dict[str, float]:
+    """Held-out residual energy (normalised) per channel group and in all ("_all")."""
     if not prob.held:
-        return float("nan")
+        return {"_all": float("nan")}
     key = key_of(st.engine) + b"#" + key_of(st.sensor)
     if key in prob._held_cache:
         return prob._held_cache[key]
     sims = prob.simulate(prob.held, [st])
-    r, _ = prob.vector(prob.held, [s[0] for s in sims], st, {})
-    prob._held_cache[key] = float(r @ r)
-    return prob._held_cache[key]
+    r, layout = prob.vector(prob.held, [s[0] for s in sims], st, {})
+    out = {"_all": float(r @ r)}
+    for g, off, shape in layout:
+        seg = r[off:off + int(np.prod(shape))]
+        out[g] = out.get(g, 0.0) + float(seg @ seg)
+    prob._held_cache[key] = out
+    return out

@@ -125,6 +125,8 @@ def apply_overlay(model: mujoco.MjModel, ov: dict) -> None:
         model.body_mass[idx.obj_body] *= obj["mass_scale"]
         model.body_inertia[idx.obj_body] *= obj["mass_scale"]
     if "com_offset" in obj:
+        model.body_sameframe[idx.obj_body] = 0   # else MuJoCo ignores the body_ipos edit
+        model.body_simple[idx.obj_body] = 0
         model.body_ipos[idx.obj_body] += np.asarray(obj["com_offset"])
     if "pad_friction" in obj:
         model.geom_priority[idx.pad_geom] = 1

@@ -74,11 +74,16 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
     if cfg.object != "none":
+        # COM candidates edit body_ipos: a body compiled as "sameframe" would ignore that
+        model.body_sameframe[idx.obj_body] = 0
+        model.body_simple[idx.obj_body] = 0
         j = model.joint("mm_internal_slide").id
         w = 2 * np.pi * DORMANT_HZ
         model.jnt_stiffness[j] = DORMANT_MASS * w ** 2
         model.dof_damping[model.jnt_dofadr[j]] = 2 * 0.7 * DORMANT_MASS * w
     if cfg.object != "none" and any(cfg.com_offset):
+        model.body_sameframe[idx.obj_body] = 0
+        model.body_simple[idx.obj_body] = 0
         model.body_ipos[idx.obj_body] += np.asarray(cfg.com_offset, dtype=np.float64)
         mujoco.mj_setConst(model, mujoco.MjData(model))
     return model

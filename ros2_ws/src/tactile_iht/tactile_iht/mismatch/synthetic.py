@@ -112,6 +112,9 @@ def truth_model(scenario: str, effects: dict) -> tuple[mujoco.MjModel, SceneConf
     from ..pd import apply_to_model
     apply_to_model(model, cfg.gains, idx.act_hand)
     if any(cfg.com_offset):
+        # a body compiled as "sameframe" ignores body_ipos edits (and mj_setConst refuses it)
+        model.body_sameframe[idx.obj_body] = 0
+        model.body_simple[idx.obj_body] = 0
         model.body_ipos[idx.obj_body] += np.asarray(cfg.com_offset)
         mujoco.mj_setConst(model, mujoco.MjData(model))
     extra["play_qpos"] = {i: int(model.jnt_qposadr[model.joint(n).id]) for i, n in extra["play_joints"].items()}
