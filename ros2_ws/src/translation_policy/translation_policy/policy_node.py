@@ -109,6 +109,11 @@ class PolicyNode(Node):
             self.create_timer(1.0, self._diagnostics_idle)
             return
         self.needs_tactile = MODALITY_HAS_TACTILE[self.rt.modality]
+        # Warm-up: torch's first call is many times slower than the rest; pay it now, not at the
+        # first control tick (the histories are filled again from real readings at that tick).
+        self.rt.reset(self.rt.initial_pose, np.zeros((C.NUM_TAXELS, 3), np.float32))
+        self.rt.step(self.rt.initial_pose, np.zeros((C.NUM_TAXELS, 3), np.float32))
+        self.rt.target = None
         self.pub_cmd = self.create_publisher(JointState, C.TOPIC_JOINT_CMD, COMMAND_QOS)
         self.pub_act = self.create_publisher(JointState, C.TOPIC_POLICY_ACTION, SENSOR_QOS)
         self.pub_z = self.create_publisher(JointState, C.TOPIC_POLICY_EXTRINSICS, SENSOR_QOS)
