@@ -141,6 +141,9 @@ def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["policy_time_s"] >= 1.9
     assert s["displacement_m"] == pytest.approx(s["end_pos"][1] - s["start_pos"][1])
+    pm = s["policy_metrics"]   # the paper's metrics (tactile_iht.eval) over the same poses
+    if not pm["dropped"]:
+        assert pm["max_distance_m"] == pytest.approx(max(s["max_displacement_m"], 0.0), abs=1e-9)
     assert (out / "logs" / "sim_node.log").exists()
     # lockstep: the policy decided at every 1/20 s of the episode, none held for stale input
     ticks = json.loads((tmp_path / "ticks.json").read_text())

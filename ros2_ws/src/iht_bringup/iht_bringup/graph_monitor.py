@@ -156,6 +156,12 @@ class GraphMonitor:
         n = np.count_nonzero((ts >= t_from) & (ts < t_to))
         return n / max(t_to - t_from, 1e-9)
 
+    def last_stamp(self, topic: str) -> float:
+        """Stamp of the newest message received on topic (s), -inf before the first."""
+        with self.lock:
+            st = self.stamps.get(topic)
+            return st[-1] if st else float("-inf")
+
     def sim_time(self) -> float:
         with self.lock:
             c = self.stamps.get(C.TOPIC_CLOCK)

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
+import numpy as np
+
 from .graph import NodeProc, sim_graph
 
 STARTUP_TIMEOUT_S = 90.0
@@ -190,7 +192,8 @@ def run(a: argparse.Namespace, echo=print) -> int:
                 if now - t_wall0 >= a.duration:
                     reason = f"duration {a.duration:g} s reached"
                     break
-            elif t_run0 is not None and monitor.sim_time() >= t_run0 + a.episode_s:
+            elif t_run0 is not None and monitor.last_stamp(C.TOPIC_OBJECT_POSE) >= t_run0 + a.episode_s:
+                # (pose stamps, not /clock: the displacement is measured on the poses received)
                 reason = f"episode of {a.episode_s:g} s of policy time done"
                 break
             if t_run0 is None and now - t_wall0 > a.startup_timeout:
@@ -217,6 +220,11 @@ def run(a: argparse.Namespace, echo=print) -> int:
         echo(f"[sim_graph] object displacement along the translation axis (world +y): "
              f"{summary['displacement_m'] * 1e3:+.1f} mm (max {summary['max_displacement_m'] * 1e3:+.1f} mm) "
              f"over {summary['policy_time_s']:.1f} s of policy time")
+        pm = summary.get("policy_metrics")
+        if pm:
+            echo(f"[sim_graph] metrics from the policy's first action (paper): success {pm['success']}, "
+                 f"max distance {pm['max_distance_m'] * 100:.2f} cm, average velocity {pm['avg_velocity_m_s'] * 100:.3f} cm/s"
+                 f"{', dropped' if pm['dropped'] else ''}")
     else:
         echo("[sim_graph] no object displacement: the policy never acted")
     if a.record and not interrupted:
@@ -234,8 +242,15 @@ def summarize(monitor, t_run0: float | None, pose_topic: str) -> dict:
     if len(run) == 0:
         return {"displacement_m": None}
     dy = run[:, 2] - run[0, 2]  # world +y is the translation axis (constants: world frame)
-    return {"displacement_m": float(dy[-1]), "max_displacement_m": float(dy.max()),
-            "policy_time_s": float(run[-1, 0] - run[0, 0]), "start_pos": run[0, 1:].tolist(), "end_pos": run[-1, 1:].tolist()}
+    out = {"displacement_m": float(dy[-1]), "max_displacement_m": float(dy.max()),
+           "policy_time_s": float(run[-1, 0] - run[0, 0]), "start_pos": run[0, 1:].tolist(), "end_pos": run[-1, 1:].tolist()}
+    try:  # the paper's metrics from the policy's first action, with the evaluation's one implementation
+        from tactile_iht.eval.metrics import translation_metrics
+    except ImportError:
+        return out
+    order = np.argsort(run[:, 0], kind="stable")
+    out["policy_metrics"] = translation_metrics(run[order, 0], run[order, 1:4]).as_dict()
+    return out
 
 
 def evaluate(out: Path, a: argparse.Namespace, echo=print) -> dict | None:
@@ -251,7 +266,7 @@ def evaluate(out: Path, a: argparse.Namespace, echo=print) -> dict | None:
         return None
     ev = evaluate_bag(bag, object_name=a.object, tilt_deg=a.tilt, plots_dir=out / "plots")
     m = ev.rollout.metrics
-    echo(f"[sim_graph] bag {bag}; metrics (paper): success {m.success}, max distance {m.max_distance_m * 100:.2f} cm, "
+    echo(f"[sim_graph] bag {bag} (from the recorder's start, ramp included); metrics (paper): success {m.success}, max distance {m.max_distance_m * 100:.2f} cm, "
          f"average velocity {m.avg_velocity_m_s * 100:.3f} cm/s; plots: {', '.join(str(p) for p in ev.plots)}")
     for p in ev.problems:
         echo(f"[sim_graph] bag note: {p}")
