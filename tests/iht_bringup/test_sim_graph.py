@@ -64,7 +64,7 @@ def test_raw_sim_graph_rates_policy_and_clean_shutdown(steady_ckpt, tmp_path):
         # A window of WINDOW_S seconds of sim time, starting 0.5 s after the policy's first action.
         t0 = mon.stamps[C.TOPIC_POLICY_ACTION][0] + 0.5
         w0 = time.monotonic()
-        while mon.sim_time() < t0 + WINDOW_S + 0.3:
+        while min(mon.last_stamp(t) for t in RATES) < t0 + WINDOW_S + 0.1:   # every stream received past the window
             assert time.monotonic() < w0 + 150, "sim time stalled"
             sup.check()
             time.sleep(0.1)
