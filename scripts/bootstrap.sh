@@ -28,6 +28,7 @@ fi
 # colcon build of the workspace (about 10 s); executables land in install/<pkg>/lib/<pkg>/.
 (
   cd "$ROOT/ros2_ws"
+  mkdir -p log
   "$VENV/bin/colcon" --log-base log build --symlink-install --event-handlers console_cohesion- summary- \
     > "$ROOT/ros2_ws/log/last_build.txt" 2>&1 \
     || { cat "$ROOT/ros2_ws/log/last_build.txt" >&2; echo "[bootstrap] colcon build failed" >&2; exit 1; }
