@@ -31,6 +31,7 @@ from ..pd import pwm_to_torque
 from ..sim.scene import SceneConfig, SceneIndex, build_model, reset_data
 from . import allegro_can as P
 from .can_transport import CanTransport, PythonCanTransport
+from .faults import parse_fault
 
 FAULTS = ("stall", "unplug", "drop_finger", "error_frames", "foreign", "overtemp", "status", "garbage", "no_info")
 
@@ -230,18 +231,6 @@ class AllegroEmulator:
                 time.sleep(delay)
 
 
-def parse_fault(spec: str) -> tuple[float, str, float]:
-    try:
-        kind, rest = spec.split("@", 1)
-        t, _, arg = rest.partition(":")
-        out = (float(t), kind, float(arg or 0.0))
-    except ValueError:
-        raise ValueError(f"bad fault spec {spec!r}; expected kind@t:arg, e.g. stall@3:0.05") from None
-    if kind not in FAULTS:
-        raise ValueError(f"unknown fault {kind!r} in {spec!r}; known: {FAULTS}")
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     import signal
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -257,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     kw = {"port": a.port} if a.interface == "udp_multicast" else {}
     emu = AllegroEmulator(PythonCanTransport(a.interface, a.channel, **kw),
                           SceneConfig(object=a.object, timestep=a.timestep))
-    emu.schedule = [parse_fault(s) for s in a.fault]
+    emu.schedule = [parse_fault(s, FAULTS, "stall@3:0.05") for s in a.fault]
     signal.signal(signal.SIGTERM, lambda *_: emu._stop.set())
     emu.start()
     print(f"allegro emulator on {a.interface}:{a.channel}", flush=True)

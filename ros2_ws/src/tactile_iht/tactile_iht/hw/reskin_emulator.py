@@ -25,6 +25,7 @@ from typing import Callable
 
 import numpy as np
 
+from .faults import parse_fault
 from .reskin_serial import FORMATS, encode_binary, encode_text
 
 # field (N, 3) tesla, temperature (N,) deg C for wall time t (s since start)
@@ -204,19 +205,6 @@ class ReskinEmulator:
         return (encode_binary if self.fmt == "binary" else encode_text)(f, temp)
 
 
-def parse_fault(spec: str) -> tuple[float, str, float]:
-    """"kind@t:arg" -> (t, kind, arg)."""
-    try:
-        kind, rest = spec.split("@", 1)
-        t, _, arg = rest.partition(":")
-        out = (float(t), kind, float(arg or 0.0))
-    except ValueError:
-        raise ValueError(f"bad fault spec {spec!r}; expected kind@t:arg, e.g. stall@3:0.5") from None
-    if kind not in FAULTS:
-        raise ValueError(f"unknown fault {kind!r} in {spec!r}; known: {FAULTS}")
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--link", required=True, help="symlink path the driver opens (parameter port)")
@@ -231,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     steps = [(float(s.split(":")[0]), float(s.split(":")[1]) * 1e-6) for s in a.step]
     emu = ReskinEmulator(a.chips, a.format, a.rate, scripted_source(a.chips, a.seed, steps=steps), a.link, a.seed)
-    emu.schedule = [parse_fault(s) for s in a.fault]
+    emu.schedule = [parse_fault(s, FAULTS, "stall@3:0.5") for s in a.fault]
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))   # clean up the link
     emu.start()
     print(f"reskin emulator: {a.format} {a.chips} chips at {a.rate} Hz on {emu.link} -> {emu.slave_name}", flush=True)
