@@ -146,6 +146,7 @@ def main(argv=None) -> None:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--out", type=Path, default=Path("training/results/eval"))
+    ap.add_argument("--seed", type=int, default=123, help="seed of the evaluation envs (use another for more episodes)")
     ap.add_argument("--conditions", default="all", help="'all' or comma-separated labels (in_domain,cylinder,...)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -154,7 +155,7 @@ def main(argv=None) -> None:
         return
     pol = dict(p.split("=", 1) for p in a.policies)
     conds = CONDITIONS if a.conditions == "all" else [c for c in CONDITIONS if c[0] in a.conditions.split(",")]
-    evaluate(pol, a.episodes, a.out, conds, steps=a.steps)
+    evaluate(pol, a.episodes, a.out, conds, seed=a.seed, steps=a.steps)
 
 
 if __name__ == "__main__":
