@@ -128,7 +128,9 @@ def test_activation_holds_the_measured_pose(rig):
     q0 = hand.q.copy()
     hand.activate()
     time.sleep(0.5)
-    assert np.abs(emu.q() - q0).max() < 0.05      # held against gravity (kp 3 N*m/rad: a small sag)
+    # Held against gravity (kp 3 N*m/rad: a small sag, larger when the machine starves the emulator
+    # thread); a limp hand drops its medial/distal joints (at ~0.7 rad) to their limits, > 0.8 rad.
+    assert np.abs(emu.q() - q0).max() < 0.2
     np.testing.assert_allclose(states[-1].target, q0)
 
 

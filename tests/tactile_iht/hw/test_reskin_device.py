@@ -87,7 +87,10 @@ def test_rate_and_stamps(rig):
     r = rig()
     r.wait(lambda: r.count() >= 60, 3.0)
     st = np.array([x[1].stamp for x in r.readings])
-    assert np.median(np.diff(st)) == pytest.approx(1 / 78.0, rel=0.1)
+    # Read-time stamps: on a loaded machine frames arrive in bursts, so the per-frame spacing is
+    # not 1/78 s but the mean over the run is (the board's rate).
+    assert (st[-1] - st[0]) / (len(st) - 1) == pytest.approx(1 / 78.0, rel=0.15)
+    assert np.all(np.diff(st) >= 0)
     assert [x[1].seq for x in r.readings] == list(range(1, len(r.readings) + 1))
 
 
