@@ -14,7 +14,7 @@ import pytest
 from tactile_iht import constants as C
 from tactile_iht.io import synth
 from tactile_iht.viz import RerunLogger, heat_colors, log_bag
-from tactile_iht.viz.server import free_port, rerun_executable, start_server
+from tactile_iht.viz.server import free_port, rerun_executable, start_server, stop_server
 
 
 @pytest.fixture(autouse=True)
@@ -83,8 +83,8 @@ def test_server_binds_localhost_only_and_receives(tmp_path):
         logger.close()
         assert proc.poll() is None
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop_server(proc)
+    assert not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in procs), "server left running"
 
 
 def _vulkan_missing() -> str:

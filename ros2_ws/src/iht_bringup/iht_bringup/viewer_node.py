@@ -154,9 +154,9 @@ class ViewerNode(Node):
     def close(self) -> None:
         if self.viz is not None:
             self.viz.close()
-        if self.server is not None and self.server.poll() is None:
-            self.server.terminate()
-            self.server.wait(timeout=10)
+        if self.server is not None:
+            from tactile_iht.viz.server import stop_server
+            stop_server(self.server)
 
 
 def replay_main(argv: list[str]) -> int:

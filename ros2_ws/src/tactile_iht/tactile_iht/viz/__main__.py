@@ -12,7 +12,7 @@ from pathlib import Path
 from ..io import BagError
 from .logger import RerunLogger
 from .replay import log_bag
-from .server import start_server
+from .server import start_server, stop_server
 
 
 def main(argv=None) -> int:
@@ -45,9 +45,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        if server is not None and server.poll() is None:
-            server.terminate()
-            server.wait(timeout=10)
+        if server is not None:
+            stop_server(server)
     return 0
 
 
