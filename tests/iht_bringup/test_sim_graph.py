@@ -108,8 +108,11 @@ def test_raw_sim_graph_rates_policy_and_clean_shutdown(steady_ckpt, tmp_path):
     assert moved.mean() >= 0.75, moved   # most joints moved the way the policy drives them (contacts may block some)
     # Raw path: binarizer_node is the core binarizer applied to /reskin/raw, one output per input ...
     raw = dict(mon.tactile[C.TOPIC_RESKIN_RAW])
-    out = dict(mon.tactile[C.TOPIC_RESKIN_TACTILE])
-    model = dict(mon.tactile[TOPIC_MODEL_SIGNS])
+    # (the listener's /reskin/raw subscription may be matched later than the others: compare
+    # from the first raw sample it received)
+    t_raw0 = min(raw)
+    out = {t: v for t, v in mon.tactile[C.TOPIC_RESKIN_TACTILE] if t >= t_raw0}
+    model = {t: v for t, v in mon.tactile[TOPIC_MODEL_SIGNS] if t >= t_raw0}
     assert set(out) <= set(raw)
     b, same, n = Binarizer(), 0, 0
     for t in sorted(raw):

@@ -185,8 +185,12 @@ def run(a: argparse.Namespace, echo=print) -> int:
             time.sleep(0.05)
             sup.check()
             now = time.monotonic()
-            if t_run0 is None and monitor.count(C.TOPIC_POLICY_ACTION):
-                t_run0 = monitor.stamps[C.TOPIC_POLICY_ACTION][0]
+            if t_run0 is None and monitor.count(C.TOPIC_POLICY_ACTION) and monitor.count(C.TOPIC_OBJECT_POSE):
+                # The episode starts at the first action the supervisor can also see poses for:
+                # its pose subscription may be matched later than the policy's (DDS discovery),
+                # and in --fast mode that can be seconds of sim time.
+                with monitor.lock:
+                    t_run0 = max(monitor.stamps[C.TOPIC_POLICY_ACTION][0], monitor.stamps[C.TOPIC_OBJECT_POSE][0])
                 echo(f"[sim_graph] policy acting from sim time {t_run0:.2f} s")
             if a.duration is not None:
                 if now - t_wall0 >= a.duration:
@@ -241,6 +245,9 @@ def summarize(monitor, t_run0: float | None, pose_topic: str) -> dict:
     run = poses[poses[:, 0] >= t_run0]
     if len(run) == 0:
         return {"displacement_m": None}
+    # Arrival order is not stamp order (best-effort delivery, a sim that re-sends its latest
+    # samples while it waits in lockstep): everything below is in stamp order.
+    run = run[np.argsort(run[:, 0], kind="stable")]
     dy = run[:, 2] - run[0, 2]  # world +y is the translation axis (constants: world frame)
     out = {"displacement_m": float(dy[-1]), "max_displacement_m": float(dy.max()),
            "policy_time_s": float(run[-1, 0] - run[0, 0]), "start_pos": run[0, 1:].tolist(), "end_pos": run[-1, 1:].tolist()}
@@ -248,8 +255,7 @@ def summarize(monitor, t_run0: float | None, pose_topic: str) -> dict:
         from tactile_iht.eval.metrics import translation_metrics
     except ImportError:
         return out
-    order = np.argsort(run[:, 0], kind="stable")
-    out["policy_metrics"] = translation_metrics(run[order, 0], run[order, 1:4]).as_dict()
+    out["policy_metrics"] = translation_metrics(run[:, 0], run[:, 1:4]).as_dict()
     return out
 
 
