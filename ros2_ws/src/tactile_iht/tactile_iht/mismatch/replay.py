@@ -51,7 +51,6 @@ class EngineParams:
 
 def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
     spec = build_spec(cfg)
-    spec.delete(spec.key("home"))
     prefixes = ("ff", "mf", "rf", "th")
     links = ("base", "proximal", "medial", "distal")
     for kind in ("fric", "visc"):

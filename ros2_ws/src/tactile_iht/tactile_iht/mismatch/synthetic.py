@@ -48,7 +48,6 @@ def truth_model(scenario: str, effects: dict) -> tuple[mujoco.MjModel, SceneConf
     if "com_offset" in effects:
         cfg.com_offset = tuple(effects["com_offset"]["c"])
     spec = build_spec(cfg)
-    spec.delete(spec.key("home"))
     names = [a.name for a in spec.actuators]
     extra = {"gear": np.ones(16), "play_joints": {}}
     for i in range(16):

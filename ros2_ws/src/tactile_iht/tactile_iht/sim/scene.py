@@ -126,7 +126,6 @@ def gravity_vector(tilt_deg: float) -> np.ndarray:
 
 def pad_pose_world() -> tuple[np.ndarray, np.ndarray]:
     """Pad frame origin (3,) and rotation (3, 3) in the world for the untilted scene."""
-    r_palm = np.array([[0, 0, 1], [0, -1, 0], [1, 0, 0]], dtype=np.float64).T
     # palm->world: palm x -> world z, palm y -> world -y, palm z -> world x
     r_palm = np.column_stack([[0, 0, 1], [0, -1, 0], [1, 0, 0]]).astype(np.float64)
     return r_palm @ C.PAD_ORIGIN_IN_PALM, r_palm @ C.PAD_AXES_IN_PALM
@@ -304,7 +303,6 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
         spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.5, 0.5, 0.01],
                                 pos=[0, 0, -0.25], contype=HAND_CONTYPE, conaffinity=HAND_CONAFFINITY,
                                 rgba=[0.8, 0.8, 0.8, 1])
-    spec.add_key(name="home", qpos=[], ctrl=[])  # placeholder; filled after compile by home_state()
     return spec
 
 
@@ -312,7 +310,6 @@ def build_model(cfg: SceneConfig | None = None) -> mujoco.MjModel:
     """Compile the scene and write the PD gains and COM offset into it."""
     cfg = cfg or SceneConfig()
     spec = build_spec(cfg)
-    spec.delete(spec.key("home"))
     model = spec.compile()
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
