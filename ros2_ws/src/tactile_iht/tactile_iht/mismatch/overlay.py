@@ -1,14 +1,16 @@
 """Accepted effects as a configuration overlay (YAML) for the simulator and training.
 
-Where to call it: `sim_node` and the training environments build their model with
-`sim.scene.build_spec(cfg)` / `build_model(cfg)`; with an overlay they call
-`apply_overlay_spec(spec, ov)` before compiling (command delay via MuJoCo's actuator history,
-internal mass) and `apply_overlay(model, ov)` after (gains, friction, damping, gravity, object),
-and pass their published joint states / raw tactile through `apply_sensor_overlay` (sensor-side
-effects: joint-state delay, backlash, cross-talk, hysteresis, drift, saturation).
+Who calls it: `sim.world.World` (sim_node's `overlay` parameter) and `envs.IHTEnv`
+(`EnvConfig.overlay`) build their model with `build_overlay_model(cfg, ov)`: `apply_overlay_spec`
+before compiling (command delay via MuJoCo's actuator history, internal mass), `apply_overlay`
+after (gains, friction, damping, gravity, object). Sensor-side effects (joint-state delay,
+backlash, cross-talk, hysteresis, drift, saturation) are `apply_sensor_overlay` on arrays and
+`SensorStream` one sample at a time (sim_node's published joint states and raw field).
+`load_overlay` validates a file against `SCHEMA`.
 """
 from __future__ import annotations
 
+from collections import deque
 from pathlib import Path
 
 import mujoco
@@ -16,7 +18,7 @@ import numpy as np
 import yaml
 
 from .. import constants as C
-from ..sim.scene import SceneIndex, gravity_vector
+from ..sim.scene import SceneConfig, SceneIndex, build_model, gravity_vector
 from .model import State, crosstalk_kernel, play
 
 VERSION = 1
@@ -67,11 +69,78 @@ def save_overlay(ov: dict, path: str | Path) -> None:
     Path(path).write_text(yaml.safe_dump(ov, sort_keys=False))
 
 
-def load_overlay(path: str | Path) -> dict:
-    ov = yaml.safe_load(Path(path).read_text())
+# The schema: section -> keys. A key outside it is a typo and must not silently do nothing.
+SCHEMA = {
+    "engine": ("command_delay_s", "torque_scale", "frictionloss", "damping_add", "gravity", "tilt_rad"),
+    "object": ("mass_scale", "com_offset", "pad_friction", "internal_mass"),
+    "sensor": ("joint_state_delay_s", "backlash_rad", "taxel_crosstalk", "hysteresis_t", "drift_t_per_s",
+               "saturation_t"),
+}
+_PER_JOINT = ("torque_scale", "frictionloss", "damping_add", "backlash_rad")
+_VECTORS = {"gravity": 3, "tilt_rad": 2, "com_offset": 3}
+_POSITIVE = ("torque_scale", "mass_scale", "pad_friction", "saturation_t")
+_SIGNED = ("drift_t_per_s", "taxel_crosstalk")
+
+
+def _number(v, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise ValueError(f"{where} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def check_overlay(ov, source: str = "overlay") -> dict:
+    """Validate an overlay dict against the schema (sections, keys, joint names, value types and
+    signs). Returns it; raises ValueError naming `source` and the offending entry."""
     if not isinstance(ov, dict) or ov.get("mismatch_overlay") != VERSION:
-        raise ValueError(f"{path}: not a mismatch overlay (expected key mismatch_overlay: {VERSION})")
+        raise ValueError(f"{source}: not a mismatch overlay (expected key mismatch_overlay: {VERSION})")
+    bad = sorted(set(ov) - set(SCHEMA) - {"mismatch_overlay"})
+    if bad:
+        raise ValueError(f"{source}: unknown section(s) {bad}; expected {sorted(SCHEMA)}")
+    for sec, keys in SCHEMA.items():
+        part = ov.get(sec) or {}
+        if not isinstance(part, dict):
+            raise ValueError(f"{source}: section {sec!r} must be a mapping, got {part!r}")
+        bad = sorted(set(part) - set(keys))
+        if bad:
+            raise ValueError(f"{source}: unknown key(s) {bad} in section {sec!r}; expected {list(keys)}")
+        for k, v in part.items():
+            where = f"{source}: {sec}.{k}"
+            if k in _PER_JOINT:
+                if not isinstance(v, dict):
+                    raise ValueError(f"{where} must map joint names to values, got {v!r}")
+                unknown = [n for n in v if n not in C.JOINT_NAMES]
+                if unknown:
+                    raise ValueError(f"{where} names unknown joints {unknown}; expected names from {list(C.JOINT_NAMES)}")
+                vals = {n: _number(x, f"{where}.{n}") for n, x in v.items()}
+                if any((x <= 0) if k in _POSITIVE else (x < 0) for x in vals.values()):
+                    raise ValueError(f"{where} must be {'> 0' if k in _POSITIVE else '>= 0'}, got {v}")
+            elif k in _VECTORS:
+                if not isinstance(v, (list, tuple)) or len(v) != _VECTORS[k]:
+                    raise ValueError(f"{where} must be a list of {_VECTORS[k]} numbers, got {v!r}")
+                [_number(x, where) for x in v]
+            elif k == "internal_mass":
+                if not isinstance(v, dict) or set(v) != {"mass_kg", "freq_hz"}:
+                    raise ValueError(f"{where} must be {{mass_kg: ..., freq_hz: ...}}, got {v!r}")
+                if min(_number(v["mass_kg"], where), _number(v["freq_hz"], where)) <= 0:
+                    raise ValueError(f"{where} values must be > 0, got {v}")
+            else:
+                x = _number(v, where)
+                if (x <= 0) if k in _POSITIVE else (x < 0 and k not in _SIGNED):
+                    raise ValueError(f"{where} must be {'> 0' if k in _POSITIVE else '>= 0'}, got {v}")
     return ov
+
+
+def load_overlay(path: str | Path) -> dict:
+    """Read and validate an overlay YAML. ValueError naming the path: missing file, bad YAML,
+    not an overlay, or an entry outside the schema."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"overlay file {str(path)!r} does not exist (or is not a file)")
+    try:
+        ov = yaml.safe_load(p.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        raise ValueError(f"overlay file {str(path)!r} is not valid YAML: {' '.join(str(e).split())}") from e
+    return check_overlay(ov, f"overlay file {str(path)!r}")
 
 
 def _joint_ids(model, names):
@@ -133,6 +202,100 @@ def apply_overlay(model: mujoco.MjModel, ov: dict) -> None:
         model.geom_friction[idx.pad_geom, 0] = obj["pad_friction"]
 
 
+def build_overlay_model(cfg: SceneConfig, ov: dict) -> mujoco.MjModel:
+    """`sim.scene.build_model(cfg)` with the overlay: spec-level parts before compiling, the rest
+    on the compiled model (after the config's own gains and COM offset, so both compose)."""
+    model = build_model(cfg, edit_spec=lambda spec: apply_overlay_spec(spec, ov))
+    apply_overlay(model, ov)
+    return model
+
+
+def torque_scale_vector(ov: dict) -> np.ndarray | None:
+    """engine.torque_scale as (16,) CAN order (1 where a joint is not named); None without it.
+    Whoever rewrites PD gains after apply_overlay (reset randomisation) multiplies by this."""
+    ts = ov.get("engine", {}).get("torque_scale")
+    if not ts:
+        return None
+    s = np.ones(C.NUM_JOINTS)
+    for n, v in ts.items():
+        s[C.JOINT_NAMES.index(n)] = float(v)
+    return s
+
+
+def backlash_vector(ov: dict) -> np.ndarray | None:
+    """sensor.backlash_rad as (16,) CAN order, rad (0 where not named); None without it."""
+    b = ov.get("sensor", {}).get("backlash_rad")
+    if not b:
+        return None
+    beta = np.zeros(C.NUM_JOINTS)
+    for n, v in b.items():
+        beta[C.JOINT_NAMES.index(n)] = float(v)
+    return beta
+
+
+BACKLASH_TAU_N_M = 0.005
+"""Torque scale of the backlash side switch q - beta tanh(tau / this), N*m."""
+
+
+class SensorStream:
+    """`apply_sensor_overlay` one sample at a time, for a simulator that publishes as it steps.
+
+    joints(t, q, qd, tau): the joint state to publish stamped t = the backlash-corrected sample
+    of time t - joint_state_delay_s, linearly interpolated between physics samples (the first
+    sample before there is history). field(t, field): cross-talk, hysteresis (the play operator,
+    state kept between calls), drift from the episode's first field sample, saturation. Over a
+    whole stream the outputs equal `apply_sensor_overlay` on the same arrays. reset() at a new
+    episode."""
+
+    def __init__(self, ov: dict):
+        self.s = ov.get("sensor", {}) or {}
+        self.delay = float(self.s.get("joint_state_delay_s", 0.0))
+        self.beta = backlash_vector(ov)
+        self.kernel = crosstalk_kernel() if self.s.get("taxel_crosstalk") else None
+        self.reset()
+
+    def reset(self) -> None:
+        self._hist: deque = deque()
+        self._y = None
+        self._t0 = None
+
+    def joints(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray):
+        """(q, qd, tau), each (16,): what the sensor reports at time t."""
+        q = np.array(q, float)
+        if self.beta is not None:
+            q = q - self.beta * np.tanh(np.asarray(tau) / BACKLASH_TAU_N_M)
+        if self.delay <= 0:
+            return q, np.array(qd, float), np.array(tau, float)
+        h = self._hist
+        h.append((float(t), q, np.array(qd, float), np.array(tau, float)))
+        tq = t - self.delay
+        while len(h) > 1 and h[1][0] <= tq:   # keep the newest sample at or before t - d
+            h.popleft()
+        a = h[0]
+        if len(h) == 1 or tq <= a[0]:
+            return a[1].copy(), a[2].copy(), a[3].copy()
+        b = h[1]
+        w = (tq - a[0]) / (b[0] - a[0])
+        return tuple((1 - w) * x + w * y for x, y in zip(a[1:], b[1:]))
+
+    def field(self, t: float, field: np.ndarray) -> np.ndarray:
+        """(16, 3) tesla in, (16, 3) tesla out."""
+        s, f = self.s, np.array(field, float)
+        if self._t0 is None:
+            self._t0 = float(t)
+        if self.kernel is not None:
+            f = f + s["taxel_crosstalk"] * (self.kernel @ f)
+        if s.get("hysteresis_t"):
+            hw = s["hysteresis_t"]
+            f = f.copy() if self._y is None else np.clip(self._y, f - hw, f + hw)
+            self._y = f
+        if s.get("drift_t_per_s"):
+            f = f + s["drift_t_per_s"] * (float(t) - self._t0)
+        if s.get("saturation_t"):
+            f = np.clip(f, -s["saturation_t"], s["saturation_t"])
+        return f
+
+
 def apply_sensor_overlay(ov: dict, t: np.ndarray, q: np.ndarray | None = None, tau: np.ndarray | None = None,
                          field: np.ndarray | None = None) -> dict:
     """Sensor-side effects on simulated streams: q (n, 16) rad with the applied torque tau (n, 16)
@@ -145,7 +308,7 @@ def apply_sensor_overlay(ov: dict, t: np.ndarray, q: np.ndarray | None = None, t
             j = C.JOINT_NAMES.index(n)
             if tau is None:
                 raise ValueError("backlash in the overlay needs the applied joint torque tau")
-            q[:, j] -= beta * np.tanh(tau[:, j] / 0.005)
+            q[:, j] -= beta * np.tanh(tau[:, j] / BACKLASH_TAU_N_M)
         out["q"] = q
     if field is not None:
         f = np.array(field, float)

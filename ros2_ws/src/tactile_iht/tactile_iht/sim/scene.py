@@ -306,10 +306,13 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     return spec
 
 
-def build_model(cfg: SceneConfig | None = None) -> mujoco.MjModel:
-    """Compile the scene and write the PD gains and COM offset into it."""
+def build_model(cfg: SceneConfig | None = None, edit_spec=None) -> mujoco.MjModel:
+    """Compile the scene and write the PD gains and COM offset into it. edit_spec(spec), if
+    given, edits the MjSpec before compiling (e.g. mismatch.overlay.apply_overlay_spec)."""
     cfg = cfg or SceneConfig()
     spec = build_spec(cfg)
+    if edit_spec is not None:
+        edit_spec(spec)
     model = spec.compile()
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
