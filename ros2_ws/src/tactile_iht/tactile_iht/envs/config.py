@@ -128,6 +128,9 @@ class EnvConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     grasp_dir: str | None = None
     """Directory of grasp caches (None = the package data dir)."""
+    overlay: str | None = None
+    """Path to a mismatch overlay YAML (python -m tactile_iht.mismatch -> overlay.yaml), applied to
+    every env's model on top of its randomisation; None = the plain simulator (docs/mismatch.md)."""
 
     def validate(self) -> None:
         get_object(self.object)
@@ -150,6 +153,9 @@ class EnvConfig:
             raise ValueError(f"randomization.friction_range must be within [0.01, 10], got {r.friction_range}")
         if not (0.005 <= r.mass_range[0] <= r.mass_range[1] <= 5):
             raise ValueError(f"randomization.mass_range must be within [0.005, 5] kg, got {r.mass_range}")
+        if self.overlay is not None:
+            from ..mismatch.overlay import load_overlay
+            load_overlay(self.overlay)   # ValueError naming the file and the problem
 
     def to_dict(self) -> dict:
         return asdict(self)

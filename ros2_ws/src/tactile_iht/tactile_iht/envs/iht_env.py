@@ -62,10 +62,16 @@ class IHTEnv:
         self.com = self.rng.uniform(-r.com_range, r.com_range, (n, 3)) if rand_obj else np.zeros((n, 3))
         self.friction = self.rng.uniform(*r.friction_range, n) if r.enabled else np.ones(n)
         self.cache_idx = np.array([self.cache.nearest_scale(s) for s in nominal])
-        models = [build_model(SceneConfig(object=cfg.object, scale=float(self.scale[i]),
-                                          object_mass=float(self.mass[i]) if rand_obj else None,
-                                          com_offset=tuple(self.com[i]), friction=float(self.friction[i]),
-                                          tilt_deg=cfg.tilt_deg)) for i in range(n)]
+        self.overlay = self._torque_scale = self._backlash = self._jhist = None
+        build = build_model
+        if cfg.overlay is not None:
+            build = self._load_overlay(cfg.overlay)
+        models = [build(SceneConfig(object=cfg.object, scale=float(self.scale[i]),
+                                    object_mass=float(self.mass[i]) if rand_obj else None,
+                                    com_offset=tuple(self.com[i]), friction=float(self.friction[i]),
+                                    tilt_deg=cfg.tilt_deg)) for i in range(n)]
+        if self.overlay is not None:
+            self._overlay_privileged()
         if cfg.capsules:
             for m in models:
                 cylinders_to_capsules(m)
@@ -103,6 +109,57 @@ class IHTEnv:
         self.action_space = Box(-1.0, 1.0, (n, C.NUM_JOINTS))
 
     # ------------------------------------------------------------------------------------------
+    def _load_overlay(self, path: str):
+        """Read the mismatch overlay; returns the model builder that applies it. Engine and object
+        parts go into every model (object mass / COM also into the privileged vector and the push
+        forces); torque_scale is kept to compose with the PD gains drawn at every reset;
+        joint_state_delay_s and backlash_rad act on the observed joint angles. The taxel effects
+        are on the raw field, which this env does not model (sim_node applies them)."""
+        import warnings
+        from ..mismatch.overlay import backlash_vector, build_overlay_model, load_overlay, torque_scale_vector
+        ov = self.overlay = load_overlay(path)
+        self._torque_scale = torque_scale_vector(ov)
+        self._backlash = backlash_vector(ov)
+        sensor = ov.get("sensor") or {}
+        self._js_delay = float(sensor.get("joint_state_delay_s", 0.0))
+        if self._backlash is not None or self._js_delay > 0:
+            # control-step history of the sensed joint angles, newest first: (K, N, 16)
+            self._jhist = np.zeros((int(self._js_delay // C.CONTROL_DT) + 2, self.n, C.NUM_JOINTS))
+        ignored = sorted(k for k in sensor if k not in ("joint_state_delay_s", "backlash_rad") and sensor[k])
+        if ignored:
+            warnings.warn(f"IHTEnv: overlay {path}: sensor effects {ignored} act on the raw field, which the "
+                          "training env does not model; ignored here (sim_node applies them)", stacklevel=3)
+        return lambda scfg: build_overlay_model(scfg, ov)
+
+    def _overlay_privileged(self) -> None:
+        """After the models are built: the privileged mass and COM describe the overlaid object."""
+        obj = self.overlay.get("object") or {}
+        if "mass_scale" in obj:
+            self.mass = self.mass * float(obj["mass_scale"])
+        if "com_offset" in obj:
+            self.com = self.com + np.asarray(obj["com_offset"], dtype=np.float64)
+
+    def _sense_joints(self, ids) -> None:
+        """Overlay only: push the sensed joint angles (backlash applied) into the history; at a
+        reset (ids given) the env's whole history becomes its start pose."""
+        q = self.sim.q if ids is None else self.sim.q[ids]
+        if self._backlash is not None:
+            from ..mismatch.overlay import BACKLASH_TAU_N_M
+            tau = self.sim.tau if ids is None else self.sim.tau[ids]
+            q = q - self._backlash * np.tanh(tau / BACKLASH_TAU_N_M)
+        if ids is None:
+            self._jhist[1:] = self._jhist[:-1].copy()
+            self._jhist[0] = q
+        else:
+            self._jhist[:, ids] = q[None]
+
+    def _sensed_q(self, ids) -> np.ndarray:
+        """The joint angles the overlay's sensor reports now: the history at joint_state_delay_s,
+        linearly interpolated between control steps."""
+        k, w = divmod(self._js_delay / C.CONTROL_DT, 1.0)
+        k = int(k)
+        return (1.0 - w) * self._jhist[k][ids] + w * self._jhist[k + 1][ids]
+
     def _pad_frame(self):
         """Object position (N, 3), rotation (N, 3, 3) and velocities in the pad frame."""
         s = self.sim
@@ -121,7 +178,7 @@ class IHTEnv:
     def _noisy_q(self, ids=None) -> np.ndarray:
         r = self.cfg.randomization
         ids = slice(None) if ids is None else ids
-        q = self.sim.q[ids]
+        q = self.sim.q[ids] if self._jhist is None else self._sensed_q(ids)
         if not r.enabled:
             return q.copy()
         return q + self.joint_bias[ids] + self.rng.normal(0, r.joint_noise_step, q.shape)
@@ -132,8 +189,13 @@ class IHTEnv:
             q, tgt, pos, quat = self.cache.sample(self.cache_idx[i], self.rng)
             m, d = self.sim.models[i], self.sim.datas[i]
             if r.enabled:
-                apply_to_model(m, PDGains(kp=self.rng.uniform(*r.kp_range, 16).tolist(),
-                                          kd=self.rng.uniform(*r.kd_range, 16).tolist()), self.sim.idx.act_hand)
+                gains = PDGains(kp=self.rng.uniform(*r.kp_range, 16).tolist(),
+                                kd=self.rng.uniform(*r.kd_range, 16).tolist())
+                if self._torque_scale is not None:   # the overlay's torque scale on the drawn gains
+                    s = self._torque_scale
+                    gains = PDGains(kp=np.asarray(gains.kp) * s, kd=np.asarray(gains.kd) * s,
+                                    tau_max=np.asarray(gains.tau_max) * s)
+                apply_to_model(m, gains, self.sim.idx.act_hand)
             reset_data(m, d, q, pos, quat)
             d.ctrl[self.sim.idx.act_hand] = tgt
             d.xfrc_applied[:] = 0.0
@@ -145,6 +207,8 @@ class IHTEnv:
         self.push[ids] = 0.0
         self.goal[ids, 0] = self.rng.uniform(*self.cfg.goal_range, n)
         self.q_init[ids] = self.sim.q[ids]
+        if self._jhist is not None:
+            self._sense_joints(ids)
         if self.skin is not None:
             self.skin.resample_noise(ids)
             self._tactile_hook(ids, self.rng)
@@ -201,6 +265,8 @@ class IHTEnv:
         ctrl = np.clip(ctrl, C.JOINT_LOWER, C.JOINT_UPPER)
         self.sim.step(ctrl, post_step=self._tactile_hook if self.skin is not None else None)
         self.t += 1
+        if self._jhist is not None:
+            self._sense_joints(None)
         self.q_obs = self._noisy_q()
         self.builder.push(self.q_obs, self.target, self.tactile)
         pos, rot, lin, _ = self._pad_frame()
