@@ -1,7 +1,7 @@
 """sim_graph: run the simulated graph as separate processes, supervise it, stop it cleanly.
 
     sim_graph [--episode-s 20 | --duration 30] [--object cylinder] [--tilt 0] [--mode tactile|raw]
-              [--checkpoint PATH] [--record] [--viewer] [--out runs/sim_graph/<stamp>]
+              [--checkpoint PATH] [--overlay PATH] [--record] [--viewer] [--out runs/sim_graph/<stamp>]
               [--param node.name:=value ...]
 
 Starts sim_node, binarizer_node (raw mode), policy_node, and recorder_node / viewer_node when
@@ -132,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mode", choices=("tactile", "raw"), default="tactile", help="raw also runs binarizer_node")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--checkpoint", default="", help="policy checkpoint; default: the packaged s3_axis.pt")
+    ap.add_argument("--overlay", default="",
+                    help="mismatch overlay YAML for sim_node (python -m tactile_iht.mismatch -> overlay.yaml)")
     ap.add_argument("--real-time-factor", type=float, default=1.0, help="sim s per wall s")
     ap.add_argument("--fast", action="store_true",
                     help="as fast as possible in lockstep with the policy (real_time_factor 0, sim_node lockstep)")
@@ -152,6 +154,7 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
         raise ValueError(f"--param names unknown node(s) {bad}; nodes of the sim graph: {sorted(known)}")
     sim = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed),
            "real_time_factor": 0.0 if a.fast else float(a.real_time_factor), **({"lockstep": True} if a.fast else {}),
+           **({"overlay": str(Path(a.overlay).resolve())} if a.overlay else {}),
            **extra.get("sim_node", {})}
     policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}), **extra.get("policy_node", {})}
     labels = f"object={a.object},tilt_deg={a.tilt:g},seed={a.seed},mode={a.mode}"
@@ -166,6 +169,9 @@ def run(a: argparse.Namespace, echo=print) -> int:
     from tactile_iht import constants as C
     from tactile_iht.sim.objects import get_object
     get_object(a.object)  # unknown objects fail here, before anything starts
+    if a.overlay:
+        from tactile_iht.mismatch.overlay import load_overlay
+        load_overlay(a.overlay)  # so does a missing or malformed overlay
     if not a.checkpoint:
         from translation_policy.ramp import default_checkpoint_path
         if not default_checkpoint_path().is_file():

@@ -11,6 +11,7 @@ sim_node:
     field_noise: true
     n_points: 1000
     friction: 1.0
+    overlay: ""                 # mismatch overlay YAML (python -m tactile_iht.mismatch -> overlay.yaml); "" = none
     real_time_factor: 1.0       # 0 = as fast as possible
     start_paused_s: 0.0
     publish_model_signs: true   # raw mode: skin-model signs on /sim/reskin/model_tactile

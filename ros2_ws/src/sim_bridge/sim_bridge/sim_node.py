@@ -4,6 +4,9 @@ Subscribes /allegro/joint_cmd (by joint name, reliable depth 1). Publishes /alle
 (300 Hz), /reskin/tactile or /reskin/raw (78 Hz, `tactile_mode`), /object/pose (240 Hz, world),
 /clock (every physics step) and /diagnostics (1 Hz). Service ~/reset (std_srvs/Trigger).
 
+Parameter `overlay` (path, "" = none): a mismatch overlay YAML (docs/mismatch.md) applied to the
+world's model, published joint states and raw field (WorldConfig.overlay).
+
 Physics runs in its own thread against a monotonic deadline (executor timers cannot hold 300 Hz
 in rclpy) and publishes from there; the executor thread only receives commands and serves reset.
 Stamps are sim time; other nodes run with use_sim_time.
@@ -103,7 +106,8 @@ class SimNode(Node):
         self.get_logger().info(
             f"sim_node: object {self.cfg.object} tilt {self.cfg.tilt_deg} deg, {self.cfg.tactile_mode} mode, "
             f"grasp {self.cfg.initial_grasp}{' touching ' + ','.join(g.touching) if g else ''}, "
-            f"real_time_factor {self.cfg.real_time_factor}")
+            f"real_time_factor {self.cfg.real_time_factor}"
+            f"{', overlay ' + self.cfg.overlay if self.cfg.overlay else ''}")
         self._thread = threading.Thread(target=self._run, name="sim_physics", daemon=True)
         self._thread.start()
 

@@ -11,6 +11,11 @@ Each step reports which sensor streams are due, on the rates of the deployed har
   mode, a magnetometer-like field (``tactile.field_model``) from the same continuous signals;
 - object pose, when a 240 Hz sample boundary falls inside the step (motion capture rate).
 
+With `WorldConfig.overlay` (a mismatch overlay, docs/mismatch.md) the model carries its engine and
+object effects, and the joint samples and raw field are what the overlay's sensor reports
+(`mismatch.overlay.SensorStream`: backlash, joint-state delay, cross-talk, hysteresis, drift,
+saturation); `joint_sample()` stays the true state.
+
 Sample times lie on the physics grid, so the 78 Hz and 240 Hz streams have uneven spacing
 (3 or 4 steps, 1 or 2 steps) with the exact mean rate; every sample carries its own sim time.
 """
@@ -57,6 +62,9 @@ class WorldConfig:
     """Object surface points for the skin model."""
     friction: float = 1.0
     """Sliding friction of hand and object."""
+    overlay: str | None = None
+    """Path to a mismatch overlay YAML (tactile_iht.mismatch.overlay): engine and object effects in
+    the model, sensor effects on the joint states and the raw field; None = the plain simulator."""
 
     def __post_init__(self) -> None:
         get_object(self.object)  # unknown names raise ValueError listing the allowed ones
@@ -67,6 +75,9 @@ class WorldConfig:
         if not (16 <= int(self.n_points) <= 20000):
             raise ValueError(f"n_points must be in [16, 20000], got {self.n_points}")
         self.scene_config().validate()
+        if self.overlay is not None:
+            from ..mismatch.overlay import load_overlay
+            load_overlay(self.overlay)   # ValueError naming the file and the problem
 
     def scene_config(self) -> SceneConfig:
         return SceneConfig(object=self.object, scale=float(self.scale), tilt_deg=float(self.tilt_deg),
@@ -127,7 +138,14 @@ class World:
 
     def __init__(self, cfg: WorldConfig | None = None) -> None:
         self.cfg = cfg or WorldConfig()
-        self.model = build_model(self.cfg.scene_config())
+        self.overlay = self.sensor = None
+        if self.cfg.overlay is not None:
+            from ..mismatch.overlay import SensorStream, build_overlay_model, load_overlay
+            self.overlay = load_overlay(self.cfg.overlay)
+            self.model = build_overlay_model(self.cfg.scene_config(), self.overlay)
+            self.sensor = SensorStream(self.overlay)
+        else:
+            self.model = build_model(self.cfg.scene_config())
         self.data = mujoco.MjData(self.model)
         self.idx = SceneIndex.of(self.model)
         self.dt = float(self.model.opt.timestep)
@@ -172,6 +190,10 @@ class World:
             self.grasp = None
         self.data.time = 0.0
         self.n_step = 0
+        if self.sensor is not None:   # the delayed joint stream starts from the state at t = 0
+            self.sensor.reset()
+            j = self.joint_sample()
+            self.sensor.joints(0.0, j.q, j.qd, j.tau)
         self._last_tactile_t = 0.0
         b = self.idx.obj_body
         self._last_obj_pos = self.data.xpos[b].copy()
@@ -201,8 +223,13 @@ class World:
         n, t, d, ix = self.n_step, self.time, self.data, self.idx
         tick = Tick(step=n, joints=JointSample(t, d.qpos[ix.qpos_hand].copy(), d.qvel[ix.dof_hand].copy(),
                                                d.actuator_force[ix.act_hand].copy()))
+        if self.sensor is not None:   # the overlay's joint sensor: backlash, delay
+            j = tick.joints
+            j.q, j.qd, j.tau = self.sensor.joints(t, j.q, j.qd, j.tau)
         if self._due(n, C.RESKIN_HZ, self.dt):
             tick.tactile = self.sense(t)
+            if self.sensor is not None and tick.tactile.field is not None:
+                tick.tactile.field = self.sensor.field(t, tick.tactile.field)
         if self._due(n, C.MOCAP_HZ, self.dt):
             b = ix.obj_body
             tick.pose = PoseSample(t, d.xpos[b].copy(), d.xquat[b].copy())
