@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from tactile_iht.envs.config import EnvConfig
 from tactile_iht.envs.iht_env import PRIV_DIM, IHTEnv
+from tactile_iht.envs.rewards import curriculum_scale, parse_reward_override
 from tactile_iht.policy.checkpoint import save_checkpoint
 from tactile_iht.policy.networks import NetworkConfig, Teacher
 
@@ -36,7 +37,7 @@ class PPOConfig:
     """Rollout length per iteration."""
     epochs: int = 4
     """Passes over each batch."""
-    minibatch: int = 512
+    minibatch: int = 1024
     """Samples per gradient step."""
     lr: float = 3e-4
     """Initial Adam learning rate (adapted by KL)."""
@@ -66,6 +67,9 @@ class PPOConfig:
     """torch threads (the env uses its own worker threads)."""
     seed: int = 0
     """Torch seed."""
+    curriculum: dict = field(default_factory=dict)
+    """Reward-scale schedules {RewardConfig field: (init, final, start, end)} in agent steps (the
+    release's curriculum form, facts 1.9); applied to env.cfg.reward before every iteration."""
     env: EnvConfig = field(default_factory=lambda: EnvConfig(num_envs=64, tactile=False))
     net: NetworkConfig = field(default_factory=lambda: NetworkConfig(priv_dim=PRIV_DIM))
 
@@ -100,6 +104,8 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, max_minutes: float | 
     term_sums: dict[str, float] = {}
     while steps < cfg.total_steps:
         it_start = time.time()
+        for name, sched in cfg.curriculum.items():
+            setattr(env.cfg.reward, name, curriculum_scale(tuple(sched), steps))
         buf = {k: [] for k in ("obs", "priv", "act", "logp", "val", "rew", "done", "trunc", "final_val", "mu")}
         net.eval()
         for t in range(T):
@@ -176,6 +182,7 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, max_minutes: float | 
                        "charts/std": float(torch.exp(net.control.log_std).mean()),
                        "charts/wall_min": (time.time() - t0) / 60})
             sc.update({f"reward/{k}": v / (T * cfg.log_every) for k, v in term_sums.items()})
+            sc.update({f"curriculum/{k}": getattr(env.cfg.reward, k) for k in cfg.curriculum})
             term_sums = {}
             sc.update(stats.summary())
             log.log(steps, sc)
@@ -197,16 +204,31 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description="stage-1 PPO teacher")
     ap.add_argument("--out", type=Path, default=Path("training/runs/teacher"))
     ap.add_argument("--total-steps", type=int, default=PPOConfig.total_steps)
-    ap.add_argument("--num-envs", type=int, default=64)
+    ap.add_argument("--num-envs", type=int, default=128)
     ap.add_argument("--horizon", type=int, default=PPOConfig.horizon)
+    ap.add_argument("--epochs", type=int, default=PPOConfig.epochs)
+    ap.add_argument("--minibatch", type=int, default=PPOConfig.minibatch)
+    ap.add_argument("--friction-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="override the friction randomization range (default: the release's 0.3-3.0)")
+    ap.add_argument("--reward", action="append", default=[], metavar="NAME=V|NAME=init,final,start,end",
+                    help="override a reward scale, or schedule it over agent steps (repeatable)")
     ap.add_argument("--max-minutes", type=float, default=None)
     ap.add_argument("--no-randomization", action="store_true", help="nominal physics (debugging)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
-    cfg = PPOConfig(total_steps=a.total_steps, horizon=a.horizon, seed=a.seed,
-                    env=EnvConfig(num_envs=a.num_envs, tactile=False, seed=a.seed))
+    cfg = PPOConfig(total_steps=a.total_steps, horizon=a.horizon, epochs=a.epochs, minibatch=a.minibatch, seed=a.seed,
+                    env=EnvConfig(num_envs=a.num_envs, tactile=False, seed=a.seed, stagger_start=True))
     cfg.env.randomization.enabled = not a.no_randomization
+    if a.friction_range is not None:
+        cfg.env.randomization.friction_range = tuple(a.friction_range)
+    for text in a.reward:
+        name, value = parse_reward_override(text)
+        if isinstance(value, tuple):
+            cfg.curriculum[name] = value
+        else:
+            setattr(cfg.env.reward, name, value)
+    cfg.env.validate()
     print(train(cfg, a.out, resume=a.resume, max_minutes=a.max_minutes))
 
 

@@ -160,7 +160,8 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     cfg = StudentConfig(modality=a.modality, total_steps=a.total_steps, seed=a.seed,
-                        env=EnvConfig(num_envs=a.num_envs, tactile=True, modality=a.modality, seed=a.seed + 17))
+                        env=EnvConfig(num_envs=a.num_envs, tactile=True, modality=a.modality, seed=a.seed + 17,
+                                      stagger_start=True))
     print(train(cfg, a.teacher, a.out, resume=a.resume, max_minutes=a.max_minutes))
 
 

@@ -8,7 +8,7 @@ from tactile_iht import constants as C
 from tactile_iht.envs.config import EnvConfig, RewardConfig
 from tactile_iht.envs.grasps import GraspCache
 from tactile_iht.envs.iht_env import PRIV_DIM, IHTEnv
-from tactile_iht.envs.rewards import reward_terms, total_reward
+from tactile_iht.envs.rewards import curriculum_scale, parse_reward_override, reward_terms, total_reward
 from tactile_iht.policy import PolicyRuntime, make_test_checkpoint
 
 
@@ -53,6 +53,23 @@ def test_reward_terms_hand_computed():
     assert low["r_drop"][0] == pytest.approx(-0.02)
 
 
+def test_reward_curriculum_is_the_release_schedule():
+    sched = (0.0, -0.3, 1000, 3000)             # init, final, start, end (agent steps)
+    assert curriculum_scale(-0.3, 12345) == -0.3
+    assert curriculum_scale(sched, 0) == 0.0
+    assert curriculum_scale(sched, 1000) == 0.0
+    assert curriculum_scale(sched, 2000) == pytest.approx(-0.15)
+    assert curriculum_scale(sched, 2099) == pytest.approx(-0.15)        # 5 % steps: 54.95 % -> 50 %
+    assert curriculum_scale(sched, 2100) == pytest.approx(-0.165)       # 55 %
+    assert curriculum_scale(sched, 10 ** 7) == pytest.approx(-0.3)
+    assert parse_reward_override("pose=0") == ("pose", 0.0)
+    assert parse_reward_override("pose=0,-0.3,0,2e6") == ("pose", (0.0, -0.3, 0.0, 2e6))
+    for bad, msg in [("speed=1", "NAME one of"), ("pose=a", "numbers"), ("pose=1,2", "one value or four"),
+                     ("pose=0,1,5,5", "end must be")]:
+        with pytest.raises(ValueError, match=msg):
+            parse_reward_override(bad)
+
+
 def test_drop_terminates_and_timeout_truncates():
     env = IHTEnv(EnvConfig(num_envs=2, tactile=False, episode_steps=3))
     env.reset(seed=0)
@@ -65,6 +82,23 @@ def test_drop_terminates_and_timeout_truncates():
     for _ in range(2):
         _, _, term, trunc, info = env.step(np.zeros((2, 16)))
     assert trunc[1] and not term[1] and "final_obs" in info
+    env.close()
+
+
+def test_staggered_start_spreads_the_first_timeouts():
+    T = 6
+    env = IHTEnv(EnvConfig(num_envs=8, tactile=False, episode_steps=T, stagger_start=True, seed=1))
+    env.reset(seed=1)
+    t0 = env.t.copy()
+    assert len(set(t0.tolist())) > 1 and t0.min() >= 0 and t0.max() < T
+    first = np.full(8, -1)
+    for k in range(1, T + 1):
+        _, _, term, trunc, _ = env.step(np.zeros((8, 16)))
+        first[(trunc | term) & (first < 0)] = k
+    assert not (first < 0).any()
+    # each env times out after the steps it had left; after that, full-length episodes
+    assert first.tolist() == (T - t0).tolist()
+    assert (env.t == T - first).all()
     env.close()
 
 

@@ -116,6 +116,10 @@ class EnvConfig:
     """Terminate when the object origin is this far from the pad centre line (pad y), m."""
     max_x: float = 0.20
     """Terminate when the object origin is this far along pad x, m."""
+    stagger_start: bool = False
+    """On reset(), start each env's first episode at a random step in [0, episode_steps), so that
+    time-outs are spread over the run instead of arriving for every env at once (training only:
+    the first episodes are shorter)."""
     capsules: bool = True
     """Collide the object's cylinders as capsules of the same radius and total length: MuJoCo's
     capsule contacts are analytic, the cylinder's are not (measured: narrow phase 5-15x, a physics

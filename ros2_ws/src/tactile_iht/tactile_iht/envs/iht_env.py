@@ -240,6 +240,8 @@ class IHTEnv:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self._reset_envs(np.arange(self.n))
+        if self.cfg.stagger_start:
+            self.t[:] = self.rng.integers(0, self.cfg.episode_steps, self.n)
         return self._obs(), {}
 
     def step(self, action: np.ndarray):

@@ -50,3 +50,37 @@ def scales(cfg: RewardConfig) -> dict[str, float]:
 def total_reward(terms: dict[str, np.ndarray], cfg: RewardConfig) -> np.ndarray:
     s = scales(cfg)
     return sum(s[k] * v for k, v in terms.items())
+
+
+def curriculum_scale(schedule: float | tuple[float, float, float, float], agent_steps: int) -> float:
+    """A reward scale as the release defines it (facts 1.9): a scalar, or [init, final, start, end]
+    in agent steps, linear from init (at start) to final (at end), discretized to 5 % steps."""
+    if isinstance(schedule, (int, float)):
+        return float(schedule)
+    init, final, start, end = schedule
+    if end <= start:
+        raise ValueError(f"reward curriculum needs end > start, got start={start}, end={end}")
+    frac = min(max((agent_steps - start) / (end - start), 0.0), 1.0)
+    frac = np.floor(frac * 20 + 1e-9) / 20
+    return float(init + (final - init) * frac)
+
+
+def parse_reward_override(text: str) -> tuple[str, float | tuple[float, float, float, float]]:
+    """'pose=-0.3' or 'pose=0,-0.3,0,2e6' -> (field name of RewardConfig, scalar or 4-tuple)."""
+    from dataclasses import fields
+    name, sep, value = text.partition("=")
+    names = [f.name for f in fields(RewardConfig) if f.name != "goal_eps_sq" and f.name != "drop_height"]
+    if not sep or name not in names:
+        raise ValueError(f"reward override must be NAME=VALUE or NAME=init,final,start,end with NAME one of "
+                         f"{names}, got {text!r}")
+    try:
+        parts = [float(v) for v in value.split(",")]
+    except ValueError:
+        raise ValueError(f"reward override {text!r}: values must be numbers") from None
+    if len(parts) == 1:
+        return name, parts[0]
+    if len(parts) != 4:
+        raise ValueError(f"reward override {text!r}: give one value or four (init, final, start, end)")
+    if parts[3] <= parts[2]:
+        raise ValueError(f"reward override {text!r}: end must be > start")
+    return name, tuple(parts)
