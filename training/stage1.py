@@ -214,6 +214,7 @@ def main(argv=None) -> None:
                     help="override a reward scale, or schedule it over agent steps (repeatable)")
     ap.add_argument("--max-minutes", type=float, default=None)
     ap.add_argument("--no-randomization", action="store_true", help="nominal physics (debugging)")
+    ap.add_argument("--overlay", default=None, help="mismatch overlay YAML applied to every env (docs/mismatch.md)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
@@ -228,6 +229,7 @@ def main(argv=None) -> None:
             cfg.curriculum[name] = value
         else:
             setattr(cfg.env.reward, name, value)
+    cfg.env.overlay = a.overlay
     cfg.env.validate()
     print(train(cfg, a.out, resume=a.resume, max_minutes=a.max_minutes))
 

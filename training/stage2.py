@@ -156,12 +156,13 @@ def main(argv=None) -> None:
     ap.add_argument("--total-steps", type=int, default=StudentConfig.total_steps)
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--max-minutes", type=float, default=None)
+    ap.add_argument("--overlay", default=None, help="mismatch overlay YAML applied to every env (docs/mismatch.md)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     cfg = StudentConfig(modality=a.modality, total_steps=a.total_steps, seed=a.seed,
                         env=EnvConfig(num_envs=a.num_envs, tactile=True, modality=a.modality, seed=a.seed + 17,
-                                      stagger_start=True))
+                                      stagger_start=True, overlay=a.overlay))
     print(train(cfg, a.teacher, a.out, resume=a.resume, max_minutes=a.max_minutes))
 
 

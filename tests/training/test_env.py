@@ -45,7 +45,7 @@ def test_reward_terms_hand_computed():
     assert t["r_work"][0] == pytest.approx((0.7 * 2.0) ** 2)
     assert t["r_torque"][0] == pytest.approx(5 * 0.49)
     assert t["r_force"][0] == pytest.approx(-np.var([1.0, 0.25, 0.0, 0.0], ddof=1))
-    tot = (700 * -0.0016 + 500 * t["r_rotp"][0] - 0.3 * 0.04 - 2.0 * 1.96 - 0.1 * 2.45 + 500 * t["r_force"][0])
+    tot = (700 * -0.0016 + 500 * t["r_rotp"][0] - 0.3 * 0.04 - 2.0 * 1.96 - 0.1 * 2.45 + 50 * t["r_force"][0])
     assert total_reward(t, cfg)[0] == pytest.approx(tot)
     near = reward_terms(goal + 0.01, axis, np.array([0.27]), goal, q, q, qd, tau, np.array([True]), cfg)
     assert near["r_goal"][0] == 1.0 and near["r_drop_terminal"][0] == 1.0

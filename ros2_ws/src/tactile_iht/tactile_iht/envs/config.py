@@ -83,9 +83,13 @@ class RewardConfig:
     """x (sum_j |tau_j| |qdot_j|)^2."""
     torque: float = -0.1
     """x sum_j tau_j^2."""
-    force: float = 500.0
+    force: float = 50.0
     """x -min(var over the 4 fingers of |sum of the finger's joint torques| / (4 * 0.7 N*m), 1):
-    normalized units (the release used raw forces, which would swamp every other term)."""
+    normalized units (the release used raw forces, which would swamp every other term). The paper
+    says 500; measured here (docs/training.md), 500 makes the term -21 per step at the cached grasp,
+    five times the task term, and in all four runs with 500 the policy released the grasp (sum of
+    tau^2 0.6-1.2 -> 0.01-0.05 N^2m^2 within 0.1 M steps; 0.1-0.35 with 50 or 0); 50 keeps it
+    below the task term."""
     drop_terminal: float = -500.0
     """Once, on a drop (rl_feasibility: without it all-negative steps pay the agent to drop)."""
 
