@@ -11,6 +11,7 @@ reduction, out-of-library abstention, runtime per 60 s of recording.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import os
 import sys
@@ -86,6 +87,18 @@ def cases(quick: bool):
     return out
 
 
+def case_id(kind: str, scen: str, eff: dict, seed: int) -> str:
+    """kind/scenario/effects/seed, e.g. single/contact/sensor_delay/800 (what --cases matches)."""
+    return f"{kind}/{scen}/{'+'.join(eff) or 'clean'}/{seed}"
+
+
+def select(todo: list, patterns: list[str] | None) -> list:
+    """The cases whose id matches one of the shell-style patterns (all when none given)."""
+    if not patterns:
+        return todo
+    return [c for c in todo if any(fnmatch.fnmatchcase(case_id(*c), p) for p in patterns)]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
@@ -94,12 +107,21 @@ def main() -> int:
     ap.add_argument("--only-more", action="store_true",
                     help="only the additional contact-scene singles (sensor delay, saturation, hysteresis, drift, object mass, COM, internal mass)")
     ap.add_argument("--skip-more", type=int, default=0, help="with --only-more: skip the first N of them")
+    ap.add_argument("--cases", nargs="+", default=None, metavar="PATTERN",
+                    help="only cases whose id kind/scenario/effects/seed matches a shell pattern, e.g. "
+                         "'single/contact/*' 'clean/*' '*/sensor_delay/*' (from the full, non-quick list)")
+    ap.add_argument("--list", action="store_true", help="print the selected case ids and exit")
     args = ap.parse_args()
     root = Path(args.out or tempfile.mkdtemp(prefix="mismatch_bench_"))
     (root / "recordings").mkdir(parents=True, exist_ok=True)
     (root / "labels").mkdir(exist_ok=True)
     rows, t_start = [], time.time()
     todo = [c for c in cases(False) if c[3] >= 800 + args.skip_more] if args.only_more else cases(args.quick)
+    if args.cases:
+        todo = select(cases(False), args.cases)
+    if args.list:
+        print("\n".join(case_id(*c) for c in todo))
+        return 0
     for kind, scen, eff, seed in todo:
         if time.time() - t_start > args.budget_s:
             rows.append({"kind": kind, "scenario": scen, "truth": list(eff), "skipped": True})
@@ -124,14 +146,20 @@ def main() -> int:
         raw_red = 1 - np.sqrt(sum(f[g] ** 2 for g in f) / sum(b[g] ** 2 for g in b))
         row = {"kind": kind, "scenario": scen, "truth": truth, "params": eff, "top1": top1, "accepted": acc,
                "verdict": a.verdict, "runtime_s": rt, "rec_s": tr.duration + ho.duration,
-               "held_excess_reduction": red, "held_rms_reduction": float(raw_red)}
+               "held_excess_reduction": red, "held_rms_reduction": float(raw_red), "id": case_id(kind, scen, eff, seed),
+               "ambiguous": [x.get("alternatives", []) for x in getattr(a, "ambiguous", [])],
+               "ambiguous_entries": getattr(a, "ambiguous", []), "unchecked": getattr(a, "unchecked", []), "unidentifiable": a.unidentifiable,
+               "unexplained_groups": [u["group"] for u in a.unexplained],
+               "residual": a.residual, "candidates": a.candidates,
+               "accepted_summaries": a.accepted, "warnings": a.warnings}
         if kind == "single" and top1 == truth[0]:
             est = estimate(a, top1, eff[top1])
             if est:
                 row["param_est"], row["param_true"] = est
                 row["param_err"] = abs(est[0] - est[1]) / abs(est[1])
         rows.append(row)
-        print(f"{kind:6s} {scen:7s} {','.join(truth) or 'clean':28s} -> {a.verdict:16s} {','.join(acc) or '-':30s} "
+        amb = " ".join("(" + " or ".join(x) + ")" for x in row["ambiguous"])
+        print(f"{kind:6s} {scen:7s} {','.join(truth) or 'clean':28s} -> {a.verdict:16s} {','.join(acc) or '-':30s} {amb} "
               f"err {row.get('param_err', float('nan')):.2f} red {raw_red:.2f} ({rt:.0f} s)", flush=True)
     (root / "results.json").write_text(json.dumps(rows, indent=1, default=float))
     done = [r for r in rows if not r.get("skipped")]
@@ -150,6 +178,12 @@ def main() -> int:
     rt = [r["runtime_s"] / r["rec_s"] * 60 for r in done]
     print("\n| metric | measured | target |\n|---|---|---|")
     print(f"| single-effect top-1 accuracy ({len(singles)} cases) | {100 * top1:.0f} % | >= 90 % |")
+    wrong = np.mean([r["top1"] is not None and r["top1"] not in r["truth"] for r in singles]) if singles else np.nan
+    amb_ok = sum(r["top1"] is None and any(r["truth"][0] in x for x in r.get("ambiguous", [])) for r in singles)
+    unchecked = sum(r["top1"] is None and not r.get("ambiguous") and r["truth"][0] in r.get("unchecked", []) for r in singles)
+    print(f"| single-effect confident wrong top-1 | {100 * wrong:.0f} % | 0 % |")
+    print(f"| singles reported ambiguous with the truth among the alternatives | {amb_ok} | |")
+    print(f"| singles not found, truth listed as not checkable from this data | {unchecked} | |")
     print(f"| false positives on clean ({len(clean)} cases) | {100 * fp:.0f} % | <= 5 % |")
     print(f"| median parameter error (top-1 correct, {len(errs)}) | {100 * np.median(errs) if errs else float('nan'):.0f} % (max {100 * max(errs) if errs else float('nan'):.0f} %) | <= 20 % |")
     print(f"| median held-out RMS residual reduction (singles + pairs) | {100 * np.median(reds) if reds else float('nan'):.0f} % | >= 50 % |")
@@ -157,11 +191,11 @@ def main() -> int:
     print(f"| out-of-library: verdict 'unexplained' ({len(ool)}) | {100 * abst:.0f} % (an effect named in {100 * ool_named:.0f} %) | abstain |")
     print(f"| runtime per 60 s of recording (median, max) | {np.median(rt):.0f} s, {max(rt):.0f} s | <= 60 s |")
     print(f"| cases skipped (budget) | {len(rows) - len(done)} | |")
-    print("\n| case | truth | verdict | accepted | param est / true | held-out RMS red. | s |\n|---|---|---|---|---|---|---|")
+    print("\n| case | truth | verdict | accepted | ambiguous | param est / true | held-out RMS red. | s |\n|---|---|---|---|---|---|---|---|")
     for r in done:
         pe = f"{r['param_est']:.4g} / {r['param_true']:.4g}" if "param_est" in r else ""
         print(f"| {r['kind']} {r['scenario']} | {','.join(r['truth']) or 'clean'} {r.get('params', '')} | {r['verdict']} | "
-              f"{','.join(r['accepted']) or '-'} | {pe} | {100 * r['held_rms_reduction']:.0f} % | {r['runtime_s']:.0f} |")
+              f"{','.join(r['accepted']) or '-'} | {'; '.join(' or '.join(x) for x in r.get('ambiguous', [])) or '-'} | {pe} | {100 * r['held_rms_reduction']:.0f} % | {r['runtime_s']:.0f} |")
     print(f"\nresults: {root / 'results.json'}; total {time.time() - t_start:.0f} s")
     return 0
 
