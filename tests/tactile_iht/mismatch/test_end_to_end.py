@@ -61,10 +61,12 @@ def _plain_replay_rms(m, rec):
 
 def test_delay_recovered_from_joints_and_named_with_an_independent_stream():
     # joint streams alone: the value is recovered, the name (actuation vs joint-sensor delay) is
-    # flagged as not separable (a time-invariant system shifts the same either way)
+    # reported as ambiguous, not named (a time-invariant system shifts the same either way)
     cfg, tr, ho = _pair("free", {"actuation_delay": {"d": 0.04}}, 24, 6.0, 5.0)
     a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=["actuation_delay", "sensor_delay", "viscous"])
-    name = a.accepted[0]["effects"][0]["effect"]
+    assert not any(e["effect"].endswith("delay") for x in a.accepted for e in x["effects"])
+    assert set(a.ambiguous[0]["alternatives"]) == {"actuation_delay", "sensor_delay"}
+    name = a.ambiguous[0]["effects"][0]["effect"]
     assert name in ("actuation_delay", "sensor_delay")
     value = a.state.engine.act_delay if name == "actuation_delay" else a.state.sensor.sensor_delay
     assert value == pytest.approx(0.04, rel=0.2)
@@ -75,3 +77,13 @@ def test_delay_recovered_from_joints_and_named_with_an_independent_stream():
     a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=["actuation_delay", "sensor_delay", "tilt"])
     assert a.accepted[0]["effects"][0]["effect"] == "actuation_delay"
     assert a.state.engine.act_delay == pytest.approx(0.03, rel=0.3)
+
+
+def test_sensor_delay_in_contact_named_from_the_object_and_tactile_timing():
+    # a joint-sensor delay shifts only the joint stream: the fitted actuation delay would make the
+    # object pose / tactile worse, so the tool names the sensor delay (docs/mismatch.md, decide.py)
+    cfg, tr, ho = _pair("contact", {"sensor_delay": {"d": 0.03}}, 25, 6.0, 5.0)
+    a = analyze(cfg, [tr], [ho], progress=lambda s: None, only=["actuation_delay", "sensor_delay"])
+    assert a.accepted[0]["effects"][0]["effect"] == "sensor_delay"
+    assert a.accepted[0]["delay_evidence"]["change"] < 0
+    assert a.state.sensor.sensor_delay == pytest.approx(0.03, rel=0.2)

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import constants as C
 from ..sim.scene import SceneConfig
+from . import decide
 from .fit import FitResult, Problem, fit
 from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds, tied
 from .model import Channel, State
@@ -30,10 +31,15 @@ class Analysis:
     verdict: str = "nothing_missing"
     unexplained: list[dict] = field(default_factory=list)
     unidentifiable: dict = field(default_factory=dict)
+    # fitted effects the data cannot name (a confusable pair not separated, a delay without an
+    # independent stream timing the physics, a stand-in for untestable object effects): not in
+    # `accepted`, not written to the overlay; each with its alternatives, estimates and the fix
+    ambiguous: list[dict] = field(default_factory=list)
     locate: dict = field(default_factory=dict)
     residual: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     state: State = field(default_factory=State)
+    unchecked: list[str] = field(default_factory=list)  # object effects this recording cannot test (weakly excited)
     runtime_s: float = 0.0
     problem: Problem | None = None
 
@@ -199,7 +205,7 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     if all(v <= lim[g] for g, v in res.residual["before"]["held"].items()):
         progress("[mismatch] held-out residual is within the noise and the simulation's own reproducibility: nothing to explain")
         cands = []
-    skip = [e.name for e in cands if e.name in rep and "no " in rep[e.name]]
+    skip = [e.name for e in cands if e.name in rep and "no " in rep[e.name] and not rep[e.name].startswith(decide.WEAK)]
     cands = [e for e in cands if e.name not in skip]
     state, accepted_names = base, []
     summaries: dict[str, dict] = {}
@@ -241,12 +247,18 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             break
         win = ok[0]
         name = win["effects"][0]["effect"]
+        if name in decide.DELAYS:
+            win, name = _decide_delay(win, round_s, lambda x: _passes(x, floor_rss, gmin), floor_rss, rep, progress)
         # confusable partners that also passed: fit jointly; keep each only if it adds to the other
         for pa, pb in CONFUSABLE:
-            if name not in (pa, pb):
+            if name not in (pa, pb) or win.get("status") == "ambiguous":
                 continue
             other = pb if name == pa else pa
-            if other not in round_s or not _passes(round_s[other], floor_rss, gmin) or other in accepted_names:
+            if {name, other} == set(decide.DELAYS):
+                continue   # decided above from the independent streams
+            forced = any({name, other} == set(p) for p in decide.AMBIGUOUS_PAIRS)
+            other_ok = other in round_s and _passes(round_s[other], floor_rss, gmin)
+            if other not in round_s or other in accepted_names or not (other_ok or forced):
                 continue
             ea, eb = BY_NAME[name], BY_NAME[other]
             x0 = np.concatenate([_vals(win, ea), _vals(round_s[other], eb)])
@@ -259,11 +271,20 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             gain_a = 1 - fj.held_rss / max(round_s[other]["held_rss_after"], 1e-300)
             need_b = add_other < DBIC_MAX and sig_b and gain_b >= HELD_GAIN_MIN
             need_a = add_name < DBIC_MAX and sig_a and gain_a >= HELD_GAIN_MIN
-            choice = "both" if (need_a and need_b) else (other if (need_b and not need_a) else name)
+            choice = decide.pair_choice(name, other, need_a, need_b, other_ok)
             progress(f"[mismatch] joint test {name} + {other}: dBIC of adding {other} {add_other:.1f}, of adding "
                      f"{name} {add_name:.1f} -> {choice}")
             win.setdefault("joint_tests", []).append({"with": other, "dbic_add_other": float(add_other),
                                                       "dbic_add_self": float(add_name), "choice": choice})
+            if choice == "ambiguous":
+                tests = win["joint_tests"]
+                win = dict(win, status="ambiguous", alternatives=[name, other],
+                           estimates={name: _estimate(win, BY_NAME[name]), other: _estimate(round_s[other], BY_NAME[other])},
+                           reason=f"{name} and {other} each explain the data alone and neither adds to the other in the "
+                                  "joint fit: this recording does not separate them",
+                           fix=_fix(rep, [name, other]))
+                win["joint_tests"] = tests
+                break
             if choice == "both":
                 sj["round"], sj["state"], sj["joint_tests"] = win["round"], fj.state, win["joint_tests"]
                 win = sj
@@ -276,7 +297,9 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
         state = win["state"]
         for e in win["effects"]:
             accepted_names.append(e["effect"])
-        res.accepted.append({k: v for k, v in win.items() if k != "state"})
+        accepted_names += [n for n in win.get("alternatives", []) if n not in accepted_names]
+        entry = {k: v for k, v in win.items() if k != "state"}
+        (res.ambiguous if win.get("status") == "ambiguous" else res.accepted).append(entry)
     res.state = state
     res.residual["after"] = {"train": group_rms(prob, state, prob.train), "held": group_rms(prob, state, prob.held)}
     res.locate["after"] = locate(prob, state, "after")
@@ -294,16 +317,95 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             res.unexplained.append({"group": g, "held_rms_norm": v, "before": b,
                                     "excess_left": float((v ** 2 - 1) / (b ** 2 - 1)), "top_channels": where,
                                     "windows": res.locate["after"]["windows"][:3]})
-    if res.unexplained:
+    # stand-ins: with the object barely moving, a whole-hand/contact effect that explains only part
+    # of the data may fit because of the object-side effects that cannot be tested here
+    named = [e["effect"] for x in res.accepted for e in x["effects"]]
+    demote = decide.stand_ins(named, [u["group"] for u in res.unexplained], rep) if has_obj else []
+    if demote:
+        weak = decide.weak_object_effects(rep)
+        cand = {c["effects"][0]["effect"]: c for c in res.candidates}
+        keep = []
+        for x in res.accepted:
+            effs = [e["effect"] for e in x["effects"]]
+            if any(n in demote for n in effs):
+                progress(f"[mismatch] {','.join(effs)}: partly explained while the object barely moves -> not named")
+                res.ambiguous.append(dict(x, status="ambiguous", alternatives=effs + [w for w in weak if w not in effs],
+                                          estimates={**{n: _estimate(x, BY_NAME[n]) for n in effs},
+                                                     **{w: dict(_estimate(cand[w], BY_NAME[w]), held_gain_alone=cand[w]["held_gain"])
+                                                        for w in weak if w in cand and w not in effs}},
+                                          reason="explains the data only partly (residual left in "
+                                                 + ", ".join(u["group"] for u in res.unexplained)
+                                                 + ") while the object-side effects it can stand in for are not testable here",
+                                          fix=rep[weak[0]][len(decide.WEAK):]))
+            else:
+                keep.append(x)
+        res.accepted = keep
+    res.unchecked = decide.weak_object_effects(rep) if has_obj else []
+    if res.ambiguous and not res.accepted:
+        res.verdict = "ambiguous"        # something was found, the data cannot name it
+    elif res.unexplained:
         res.verdict = "unexplained" if not res.accepted else "partly_explained"
     elif res.accepted:
         res.verdict = "explained"
+    elif res.unchecked:
+        res.verdict = "nothing_detected"  # among what this recording can test; `unchecked` lists the rest
+    if any(set(x.get("alternatives", [])) == set(decide.DELAYS) for x in res.ambiguous):
+        res.warnings.append("a delay was found, but actuation vs joint-sensor delay are not separable from this data "
+                            "(see ambiguous): the value is reliable, the name is not")
     amb = {"actuation_delay", "sensor_delay"}
     if res.accepted and res.accepted[0]["effects"][0]["effect"] in amb and not (has_obj or has_tac):
         res.warnings.append("delay found from joint streams alone: actuation vs joint-sensor delay are not separable "
                             "without an independent stream (object pose or tactile); the value is reliable, the name is not")
     res.runtime_s = time.time() - t_start
     return res
+
+
+def _decide_delay(win: dict, round_s: dict, passes, floor_rss: dict, rep: dict, progress) -> tuple[dict, str]:
+    """Actuation vs joint-sensor delay from the independent streams (decide.delay_name)."""
+    name = win["effects"][0]["effect"]
+    s_act = round_s.get("actuation_delay")
+    if s_act is None:
+        verdict, ev = decide.NOT_SEPARABLE, {"reason": "actuation delay not fitted (restricted library)"}
+    else:
+        verdict, ev = decide.delay_name(s_act, floor_rss)
+    progress(f"[mismatch] delay name from object pose/tactile: {verdict} ({ev.get('reason', '')})")
+    if verdict in decide.DELAYS and verdict != name:
+        if verdict in round_s and passes(round_s[verdict]):
+            win, name = round_s[verdict], verdict
+        else:
+            ev = dict(ev, reason=ev.get("reason", "") + f" (but {verdict} was not fitted or fails the gates)")
+            verdict = decide.NOT_SEPARABLE
+    win = dict(win, delay_evidence=ev)
+    if verdict == decide.NOT_SEPARABLE:
+        both = [n for n in decide.DELAYS if n in round_s]
+        win.update(status="ambiguous", alternatives=list(decide.DELAYS),
+                   estimates={n: _estimate(round_s[n], BY_NAME[n]) for n in both},
+                   reason="actuation vs joint-sensor delay: " + ev.get("reason", "") + "; the value is reliable, the name is not",
+                   fix=rep.get("actuation_vs_sensor_delay",
+                               "record a motion that moves the object with the fingers (object pose) or loads the pad "
+                               "(tactile) while the joints move, so the physics' timing is seen outside the joint stream"))
+    return win, name
+
+
+def _estimate(s: dict, e: Effect) -> dict:
+    """The fitted parameters of effect e in a summary (for ambiguous reports)."""
+    for x in s.get("effects", []):
+        if x["effect"] == e.name:
+            return {p: v["value"] for p, v in x["params"].items()}
+    try:
+        return {p: float(v) for p, v in zip(e.params, _vals(s, e))}
+    except Exception:
+        return {}
+
+
+def _fix(rep: dict, names: list[str]) -> str:
+    msgs = [rep[n][len(decide.WEAK):] if rep[n].startswith(decide.WEAK) else rep[n] for n in names if n in rep]
+    if msgs:
+        return msgs[0]
+    if set(names) == {"tilt", "object_mass"}:
+        return ("add free-hand motion (no object) through several finger poses: tilt changes every link's gravity "
+                "torque, object mass only the grasped load; or lift/tilt the grasped object")
+    return "record motion that excites the two effects differently"
 
 
 def _vals(s: dict, e: Effect) -> np.ndarray:

@@ -17,6 +17,13 @@ import numpy as np
 from .. import constants as C
 
 MIN_DURATION_S = 4.0
+# the object must move this much relative to the (fixed) hand for object-side effects to be
+# identifiable: 95th percentile of the displacement from / rotation about the median pose. Set
+# above what the project's scripted grasp + excitation moves the cylinder (8-12 mm, 3-10 deg in
+# the benchmark), where mass, COM offset and internal mass were not identified (docs/mismatch.md)
+OBJ_MOVE_MIN_M = 0.020
+OBJ_ROT_MIN_RAD = 0.26    # 15 deg
+WEAK = "weakly excited: "  # = decide.WEAK: the effect is fitted, but not trusted as a stand-in
 MAX_GAP_S = 0.25          # a larger hole in a stream is a clock jump or a dropout, not jitter
 
 
@@ -163,6 +170,16 @@ def excitation_report(rec: Recording) -> dict[str, str]:
     if np.all(spread < 0.3):
         out["tilt"] = ("joint configurations span < 0.3 rad on every joint: a gravity-direction change looks like a "
                        "constant offset; move through several finger poses (or hold >= 3 hand orientations)")
+    if rec.has_object:
+        disp, rot = object_motion(rec)
+        if disp < OBJ_MOVE_MIN_M and rot < OBJ_ROT_MIN_RAD:
+            msg = (WEAK + f"the object barely moves relative to the hand (95 % of the pose samples within {1e3 * disp:.1f} mm "
+                   f"and {np.degrees(rot):.1f} deg of the median pose; a grasp-only recording): its mass, centre of mass and "
+                   "internal mass hardly change the streams, and whole-hand or contact effects (tilt, contact friction) can "
+                   f"stand in for them; lift, tilt and shake the grasped object (>= {1e3 * OBJ_MOVE_MIN_M:.0f} mm, "
+                   f">= {np.degrees(OBJ_ROT_MIN_RAD):.0f} deg, reversals at 1-4 Hz) or press and release it on the pad")
+            for e in ("object_mass", "com_offset", "internal_mass"):
+                out[e] = msg
     if not rec.has_object:
         for e in ("object_mass", "com_offset", "internal_mass", "contact_friction"):
             out[e] = f"no {C.TOPIC_OBJECT_POSE} stream: object effects need the object pose (mocap)"
@@ -175,3 +192,17 @@ def excitation_report(rec: Recording) -> dict[str, str]:
         for e in ("taxel_crosstalk", "sensor_hysteresis", "saturation"):
             out[e] = "the tactile field hardly varies (palm never loaded/unloaded); press and release objects on the pad"
     return out
+
+
+def object_motion(rec: Recording) -> tuple[float, float]:
+    """(m, rad): 95th percentile of the object's displacement and rotation from its median pose."""
+    from scipy.spatial.transform import Rotation
+    p = np.asarray(rec.obj_pos, float)
+    ok = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(rec.obj_quat), axis=1)
+    if ok.sum() < 2:
+        return 0.0, 0.0
+    p, qu = p[ok], np.asarray(rec.obj_quat, float)[ok]
+    disp = float(np.percentile(np.linalg.norm(p - np.median(p, axis=0), axis=1), 95))
+    R = Rotation.from_quat(qu[:, [1, 2, 3, 0]])
+    rot = float(np.percentile((R * R.mean().inv()).magnitude(), 95))
+    return disp, rot

@@ -15,7 +15,9 @@ def to_json(a: Analysis) -> dict:
     acc = [e["effect"] for x in a.accepted for e in x["effects"]]
     return {"verdict": a.verdict, "top1": acc[0] if acc else None, "accepted": a.accepted,
             "candidates": a.candidates, "residual_norm_rms": a.residual, "unexplained": a.unexplained,
-            "unidentifiable": a.unidentifiable, "locate": a.locate, "warnings": a.warnings,
+            "ambiguous": [{k: x.get(k) for k in ("alternatives", "estimates", "reason", "fix", "delay_evidence", "dbic", "held_gain")}
+                          for x in a.ambiguous],
+            "unchecked": a.unchecked, "unidentifiable": a.unidentifiable, "locate": a.locate, "warnings": a.warnings,
             "runtime_s": a.runtime_s,
             "note": "residuals are normalised by the per-channel noise floor estimated from the data (1 = noise)"}
 
@@ -93,6 +95,14 @@ def write_report(a: Analysis, out: str | Path, tilt_deg: float = 0.0) -> dict:
                     ci = "n/a" if v["ci95"] is None else f"[{v['ci95'][0]:.4g}, {v['ci95'][1]:.4g}]"
                     L.append(f"| {e['effect']} | {p} | {v['value']:.4g} {e['unit']} | {ci} | {x['dbic']:.0f} | {100 * x['held_gain']:.0f} % |")
         L += ["", "Overlay for the simulator: `overlay.yaml` (see docs/mismatch.md for where sim_node/training apply it).", ""]
+    if a.ambiguous:
+        L += ["## Found but not nameable from this data (not in the overlay)", ""]
+        for x in a.ambiguous:
+            est = "; ".join(f"{n}: " + ", ".join(f"{p} = {v:.4g}" for p, v in ps.items()) for n, ps in x.get("estimates", {}).items())
+            L.append(f"- **ambiguous: {' or '.join(x['alternatives'])}** ({est}). {x['reason']}. Fix: {x['fix']}")
+        L += ["", "The 'after' residuals below include these fitted values.", ""]
+    if a.unchecked:
+        L += [f"Not checked (the object barely moves): {', '.join(a.unchecked)}; see 'Not identifiable' below.", ""]
     L += ["## Residual (normalised: 1 = noise floor)", "", "| group | train before | train after | held-out before | held-out after |", "|---|---|---|---|---|"]
     for g in a.residual["before"]["train"]:
         L.append(f"| {g} | {a.residual['before']['train'][g]:.2f} | {a.residual['after']['train'][g]:.2f} | "

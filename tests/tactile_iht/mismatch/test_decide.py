@@ -1,0 +1,91 @@
+"""The decisions that turn confident wrong names into ambiguous/unchecked verdicts (decide.py),
+on hand-made fit summaries and recordings (no rollouts)."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tactile_iht.mismatch import decide
+from tactile_iht.mismatch.recording import WEAK, Recording, excitation_report, object_motion
+
+
+def _act(before: dict, after: dict) -> dict:
+    return {"held_groups_before": before, "held_groups_after": after}
+
+
+def test_delay_named_actuation_when_the_physics_shift_fits_object_and_tactile():
+    s = _act({"q": 9e4, "obj": 1e4, "tac": 2e4, "_all": 1.2e5}, {"q": 1e4, "obj": 6e3, "tac": 1.5e4, "_all": 3.1e4})
+    name, ev = decide.delay_name(s, {"obj": 500.0, "tac": 500.0})
+    assert name == "actuation_delay" and ev["change"] == pytest.approx(9e3)
+
+
+def test_delay_named_sensor_when_the_physics_shift_makes_object_worse():
+    s = _act({"q": 9e4, "obj": 1e4, "tac": 2e4}, {"q": 1e4, "obj": 1.4e4, "tac": 2.1e4})
+    name, ev = decide.delay_name(s, {"obj": 500.0, "tac": 500.0})
+    assert name == "sensor_delay" and ev["change"] == pytest.approx(-5e3)
+
+
+def test_delay_not_separable_within_reproducibility_or_without_streams():
+    # the object/tactile change (400) is below the simulation's own non-reproducibility (2000)
+    s = _act({"q": 9e4, "obj": 1e4, "tac": 2e4}, {"q": 1e4, "obj": 9.8e3, "tac": 1.98e4})
+    assert decide.delay_name(s, {"obj": 1000.0, "tac": 1000.0})[0] == decide.NOT_SEPARABLE
+    # ... and below 2 % of their energy (600) even with a zero floor
+    assert decide.delay_name(s, {})[0] == decide.NOT_SEPARABLE
+    # joint streams only
+    name, ev = decide.delay_name(_act({"q": 9e4}, {"q": 1e4}), {})
+    assert name == decide.NOT_SEPARABLE and "no object pose" in ev["reason"]
+
+
+def test_pair_choice():
+    pc = decide.pair_choice
+    assert pc("tilt", "object_mass", True, True) == "both"
+    assert pc("tilt", "object_mass", False, True) == "object_mass"
+    assert pc("tilt", "object_mass", True, False) == "tilt"
+    # neither adds to the other, both explain alone: ambiguous for tilt/mass (either order) ...
+    assert pc("tilt", "object_mass", False, False) == "ambiguous"
+    assert pc("object_mass", "tilt", False, False) == "ambiguous"
+    # ... but not when the partner does not stand alone
+    assert pc("tilt", "object_mass", False, False, other_passes=False) == "tilt"
+    assert pc("tilt", "object_mass", False, True, other_passes=False) == "ambiguous"
+    # other pairs keep the better-BIC winner as before
+    assert pc("coulomb", "backlash", False, False) == "coulomb"
+    assert pc("coulomb", "backlash", False, True, other_passes=False) == "coulomb"
+
+
+def test_stand_ins_only_with_weak_object_excitation_and_residual_left():
+    weak = {"object_mass": WEAK + "x", "com_offset": WEAK + "x", "internal_mass": WEAK + "x"}
+    assert decide.stand_ins(["tilt"], ["q"], weak) == ["tilt"]
+    assert decide.stand_ins(["contact_friction", "tilt", "drift"], ["tac"], weak) == ["contact_friction", "tilt"]
+    assert decide.stand_ins(["tilt"], [], weak) == []                       # fully explained: kept
+    assert decide.stand_ins(["actuation_delay"], ["q"], weak) == []         # not a stand-in
+    no_pose = {e: "no /object_pose stream: ..." for e in decide.OBJECT_EFFECTS}
+    assert decide.stand_ins(["tilt"], ["q"], no_pose) == []                 # bare hand: nothing to stand in for
+    assert decide.weak_object_effects(weak) == list(decide.OBJECT_EFFECTS)
+    assert decide.weak_object_effects(no_pose) == []
+    assert decide.WEAK == WEAK
+
+
+def _rec(obj_amp_m: float, rot_amp_rad: float) -> Recording:
+    t = np.arange(0, 6.0, 1 / 300.0)
+    tc = np.arange(0, 6.0, 1 / 20.0)
+    qc = 0.3 * np.sin(2 * np.pi * 0.5 * tc)[:, None] * np.ones(16)
+    q = 0.3 * np.sin(2 * np.pi * 0.5 * t)[:, None] * np.ones(16)
+    tp = np.arange(0, 6.0, 1 / 240.0)
+    s = np.sin(2 * np.pi * 1.0 * tp)
+    pos = np.column_stack([0.1 + obj_amp_m * s, np.zeros_like(s), 0.05 + np.zeros_like(s)])
+    quat = Rotation.from_rotvec(np.column_stack([rot_amp_rad * s, 0 * s, 0 * s])).as_quat()[:, [3, 0, 1, 2]]
+    return Recording("r", tc, qc, t, q, np.zeros_like(q), np.full_like(q, np.nan), t_pose=tp, obj_pos=pos, obj_quat=quat,
+                     t_tac=np.arange(0, 6.0, 1 / 78.0), field=1e-5 * np.random.default_rng(0).normal(size=(468, 16, 3)))
+
+
+def test_excitation_report_flags_a_grasp_only_recording():
+    still = _rec(0.002, 0.02)           # 2 mm, 1 deg: grasp only
+    disp, rot = object_motion(still)
+    assert disp == pytest.approx(0.002, rel=0.1) and rot == pytest.approx(0.02, rel=0.1)
+    rep = excitation_report(still)
+    for e in decide.OBJECT_EFFECTS:
+        assert rep[e].startswith(WEAK) and "lift, tilt and shake" in rep[e]
+    assert "contact_friction" not in rep and "actuation_vs_sensor_delay" not in rep
+    moved = excitation_report(_rec(0.03, 0.02))    # 30 mm: object effects are excited
+    assert not any(e in moved for e in decide.OBJECT_EFFECTS)
+    turned = excitation_report(_rec(0.002, 0.4))   # 23 deg
+    assert not any(e in turned for e in decide.OBJECT_EFFECTS)
