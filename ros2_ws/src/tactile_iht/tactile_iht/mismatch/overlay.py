@@ -210,27 +210,25 @@ def build_overlay_model(cfg: SceneConfig, ov: dict) -> mujoco.MjModel:
     return model
 
 
+def _joint_vector(values: dict | None, default: float) -> np.ndarray | None:
+    """{joint name: value} -> (16,) CAN order, `default` where a joint is not named; None if empty."""
+    if not values:
+        return None
+    v = np.full(C.NUM_JOINTS, float(default))
+    for n, x in values.items():
+        v[C.JOINT_NAMES.index(n)] = float(x)
+    return v
+
+
 def torque_scale_vector(ov: dict) -> np.ndarray | None:
     """engine.torque_scale as (16,) CAN order (1 where a joint is not named); None without it.
     Whoever rewrites PD gains after apply_overlay (reset randomisation) multiplies by this."""
-    ts = ov.get("engine", {}).get("torque_scale")
-    if not ts:
-        return None
-    s = np.ones(C.NUM_JOINTS)
-    for n, v in ts.items():
-        s[C.JOINT_NAMES.index(n)] = float(v)
-    return s
+    return _joint_vector(ov.get("engine", {}).get("torque_scale"), 1.0)
 
 
 def backlash_vector(ov: dict) -> np.ndarray | None:
     """sensor.backlash_rad as (16,) CAN order, rad (0 where not named); None without it."""
-    b = ov.get("sensor", {}).get("backlash_rad")
-    if not b:
-        return None
-    beta = np.zeros(C.NUM_JOINTS)
-    for n, v in b.items():
-        beta[C.JOINT_NAMES.index(n)] = float(v)
-    return beta
+    return _joint_vector(ov.get("sensor", {}).get("backlash_rad"), 0.0)
 
 
 BACKLASH_TAU_N_M = 0.005
