@@ -104,9 +104,6 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--budget-s", type=float, default=1150.0)
     ap.add_argument("--out", default=None)
-    ap.add_argument("--only-more", action="store_true",
-                    help="only the additional contact-scene singles (sensor delay, saturation, hysteresis, drift, object mass, COM, internal mass)")
-    ap.add_argument("--skip-more", type=int, default=0, help="with --only-more: skip the first N of them")
     ap.add_argument("--cases", nargs="+", default=None, metavar="PATTERN",
                     help="only cases whose id kind/scenario/effects/seed matches a shell pattern, e.g. "
                          "'single/contact/*' 'clean/*' '*/sensor_delay/*' (from the full, non-quick list)")
@@ -116,9 +113,7 @@ def main() -> int:
     (root / "recordings").mkdir(parents=True, exist_ok=True)
     (root / "labels").mkdir(exist_ok=True)
     rows, t_start = [], time.time()
-    todo = [c for c in cases(False) if c[3] >= 800 + args.skip_more] if args.only_more else cases(args.quick)
-    if args.cases:
-        todo = select(cases(False), args.cases)
+    todo = select(cases(False), args.cases) if args.cases else cases(args.quick)
     if args.list:
         print("\n".join(case_id(*c) for c in todo))
         return 0
@@ -147,8 +142,8 @@ def main() -> int:
         row = {"kind": kind, "scenario": scen, "truth": truth, "params": eff, "top1": top1, "accepted": acc,
                "verdict": a.verdict, "runtime_s": rt, "rec_s": tr.duration + ho.duration,
                "held_excess_reduction": red, "held_rms_reduction": float(raw_red), "id": case_id(kind, scen, eff, seed),
-               "ambiguous": [x.get("alternatives", []) for x in getattr(a, "ambiguous", [])],
-               "ambiguous_entries": getattr(a, "ambiguous", []), "unchecked": getattr(a, "unchecked", []), "unidentifiable": a.unidentifiable,
+               "ambiguous": [x.get("alternatives", []) for x in a.ambiguous],
+               "ambiguous_entries": a.ambiguous, "unchecked": a.unchecked, "unidentifiable": a.unidentifiable,
                "unexplained_groups": [u["group"] for u in a.unexplained],
                "residual": a.residual, "candidates": a.candidates,
                "accepted_summaries": a.accepted, "warnings": a.warnings}

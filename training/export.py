@@ -9,9 +9,9 @@ import shutil
 from pathlib import Path
 
 from tactile_iht.policy.checkpoint import load_checkpoint
+from tactile_iht.tactile.skin import MODALITIES
 
 DEST = Path(__file__).resolve().parent.parent / "ros2_ws/src/tactile_iht/tactile_iht/data/policies"
-MODALITIES = ("s3_axis", "u3_axis", "signed_shear", "normal_only", "proprio_only")
 
 
 def main(argv=None) -> None:

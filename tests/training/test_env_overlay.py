@@ -111,7 +111,7 @@ def test_joint_state_delay_and_backlash_act_on_the_observed_angles(tmp_path):
     beta[2] = 0.01
 
     def sensed():   # what the encoder reads now, by hand
-        return env.sim.q - beta * np.tanh(env.sim.tau / 0.005)
+        return env.sim.q - beta * np.tanh(env.sim.tau / 0.002)
 
     env.reset(seed=2)
     prev = sensed()

@@ -61,7 +61,6 @@ def test_stand_ins_only_with_weak_object_excitation_and_residual_left():
     assert decide.stand_ins(["tilt"], ["q"], no_pose) == []                 # bare hand: nothing to stand in for
     assert decide.weak_object_effects(weak) == list(decide.OBJECT_EFFECTS)
     assert decide.weak_object_effects(no_pose) == []
-    assert decide.WEAK == WEAK
 
 
 def _rec(obj_amp_m: float, rot_amp_rad: float) -> Recording:

@@ -1,12 +1,13 @@
 """The overlay as a file the simulator accepts: validation errors that name the problem, the
-compiled model carrying exactly the overlay's values, and the streaming sensor equal to the
-batch one (sim_node publishes sample by sample)."""
+compiled model carrying exactly the overlay's values, and the streaming sensor (sim_node publishes
+sample by sample) equal to the tool's own sensor formulas applied to the whole stream."""
 import numpy as np
 import pytest
 import yaml
 
 from tactile_iht import constants as C
-from tactile_iht.mismatch.overlay import (SensorStream, apply_sensor_overlay, build_overlay_model, load_overlay)
+from tactile_iht.mismatch.model import crosstalk_kernel, play
+from tactile_iht.mismatch.overlay import SensorStream, build_overlay_model, load_overlay
 from tactile_iht.sim.objects import get_object
 from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model
 
@@ -65,22 +66,24 @@ def test_model_carries_exactly_the_overlay(tmp_path):
     np.testing.assert_array_equal(base.actuator_delay, 0.0)
 
 
-def test_sensor_stream_equals_the_batch_sensor_model():
+def test_sensor_stream_equals_the_tools_sensor_model_on_the_whole_stream():
     rng = np.random.default_rng(0)
-    ov = {"mismatch_overlay": 1, "sensor": {"backlash_rad": {J2: 0.01}, "taxel_crosstalk": 0.2,
-                                            "hysteresis_t": 2e-6, "drift_t_per_s": 5e-7, "saturation_t": 4e-5}}
+    xt, hw, drift, sat = 0.2, 2e-6, 5e-7, 4e-5
+    ov = {"mismatch_overlay": 1, "sensor": {"backlash_rad": {J2: 0.01}, "taxel_crosstalk": xt,
+                                            "hysteresis_t": hw, "drift_t_per_s": drift, "saturation_t": sat}}
     n = 60
     t = 0.5 + np.arange(n) / 78.0
     field = np.cumsum(rng.normal(0, 3e-6, (n, 16, 3)), axis=0)
     q, tau = rng.normal(0, 0.3, (n, 16)), rng.normal(0, 0.01, (n, 16))
-    batch = apply_sensor_overlay(ov, t, q, tau, field)
     st = SensorStream(ov)
     f_stream = np.stack([st.field(t[k], field[k]) for k in range(n)])
     q_stream = np.stack([st.joints(t[k], q[k], q[k], tau[k])[0] for k in range(n)])
-    np.testing.assert_allclose(f_stream, batch["field"], rtol=0, atol=1e-15)
-    np.testing.assert_allclose(q_stream, batch["q"], rtol=0, atol=1e-15)
-    # backlash by hand on joint 2 only: q - beta tanh(tau / 5 mN*m)
-    np.testing.assert_allclose(q_stream[:, 2], q[:, 2] - 0.01 * np.tanh(tau[:, 2] / 0.005))
+    # the whole stream at once: cross-talk, the vectorised play operator, drift from t[0], clip
+    f = field + xt * np.einsum("ki,tia->tka", crosstalk_kernel(), field)
+    f = play(f.reshape(n, -1), hw).reshape(f.shape) + drift * (t - t[0])[:, None, None]
+    np.testing.assert_allclose(f_stream, np.clip(f, -sat, sat), rtol=0, atol=1e-15)
+    # backlash by hand on joint 2 only: q - beta tanh(tau / 2 mN*m), the tool's switch
+    np.testing.assert_allclose(q_stream[:, 2], q[:, 2] - 0.01 * np.tanh(tau[:, 2] / 0.002))
     np.testing.assert_array_equal(np.delete(q_stream, 2, 1), np.delete(q, 2, 1))
 
 

@@ -58,7 +58,7 @@ def test_world_joint_samples_are_delayed_and_backlashed(tmp_path):
     beta[2] = 0.01
     for k in range(3, 20):   # the sample published at step k+1 is the true state of step k+1-3, backlashed
         src = truth[k + 1 - 3]
-        np.testing.assert_allclose(pub[k].q, src.q - beta * np.tanh(src.tau / 0.005), atol=1e-12)
+        np.testing.assert_allclose(pub[k].q, src.q - beta * np.tanh(src.tau / 0.002), atol=1e-12)
         np.testing.assert_allclose(pub[k].qd, src.qd, atol=1e-12)
         assert pub[k].t == pytest.approx(truth[k + 1].t)
     assert np.abs(pub[10].q - truth[11].q).max() > 1e-3

@@ -257,25 +257,18 @@ def summarize(monitor, t_run0: float | None, pose_topic: str) -> dict:
     dy = run[:, 2] - run[0, 2]  # world +y is the translation axis (constants: world frame)
     out = {"displacement_m": float(dy[-1]), "max_displacement_m": float(dy.max()),
            "policy_time_s": float(run[-1, 0] - run[0, 0]), "start_pos": run[0, 1:].tolist(), "end_pos": run[-1, 1:].tolist()}
-    try:  # the paper's metrics from the policy's first action, with the evaluation's one implementation
-        from tactile_iht.eval.metrics import translation_metrics
-    except ImportError:
-        return out
+    from tactile_iht.eval.metrics import translation_metrics   # the evaluation's one implementation
     out["policy_metrics"] = translation_metrics(run[:, 0], run[:, 1:4]).as_dict()
     return out
 
 
 def evaluate(out: Path, a: argparse.Namespace, echo=print) -> dict | None:
-    """The bag's metrics and plots via tactile_iht.eval (if that package is present)."""
+    """The bag's metrics and plots via tactile_iht.eval."""
     bag = out / "bag"
     if not bag.exists():
         echo(f"[sim_graph] no bag at {bag}: recorder_node wrote nothing")
         return None
-    try:
-        from tactile_iht.eval.bags import evaluate_bag
-    except ImportError:
-        echo(f"[sim_graph] bag written to {bag} (tactile_iht.eval not available: no metrics)")
-        return None
+    from tactile_iht.eval.bags import evaluate_bag
     ev = evaluate_bag(bag, object_name=a.object, tilt_deg=a.tilt, plots_dir=out / "plots")
     m = ev.rollout.metrics
     echo(f"[sim_graph] bag {bag} (from the recorder's start, ramp included); metrics (paper): success {m.success}, max distance {m.max_distance_m * 100:.2f} cm, "

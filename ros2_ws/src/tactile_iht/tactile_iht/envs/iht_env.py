@@ -116,7 +116,9 @@ class IHTEnv:
         joint_state_delay_s and backlash_rad act on the observed joint angles. The taxel effects
         are on the raw field, which this env does not model (sim_node applies them)."""
         import warnings
+        from ..mismatch.model import backlash_offset
         from ..mismatch.overlay import backlash_vector, build_overlay_model, load_overlay, torque_scale_vector
+        self._backlash_offset = backlash_offset   # bound once: it runs every control step
         ov = self.overlay = load_overlay(path)
         self._torque_scale = torque_scale_vector(ov)
         self._backlash = backlash_vector(ov)
@@ -144,9 +146,8 @@ class IHTEnv:
         reset (ids given) the env's whole history becomes its start pose."""
         q = self.sim.q if ids is None else self.sim.q[ids]
         if self._backlash is not None:
-            from ..mismatch.overlay import BACKLASH_TAU_N_M
             tau = self.sim.tau if ids is None else self.sim.tau[ids]
-            q = q - self._backlash * np.tanh(tau / BACKLASH_TAU_N_M)
+            q = q - self._backlash_offset(self._backlash, tau)
         if ids is None:
             self._jhist[1:] = self._jhist[:-1].copy()
             self._jhist[0] = q

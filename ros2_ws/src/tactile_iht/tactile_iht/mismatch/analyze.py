@@ -352,10 +352,6 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     if any(set(x.get("alternatives", [])) == set(decide.DELAYS) for x in res.ambiguous):
         res.warnings.append("a delay was found, but actuation vs joint-sensor delay are not separable from this data "
                             "(see ambiguous): the value is reliable, the name is not")
-    amb = {"actuation_delay", "sensor_delay"}
-    if res.accepted and res.accepted[0]["effects"][0]["effect"] in amb and not (has_obj or has_tac):
-        res.warnings.append("delay found from joint streams alone: actuation vs joint-sensor delay are not separable "
-                            "without an independent stream (object pose or tactile); the value is reliable, the name is not")
     res.runtime_s = time.time() - t_start
     return res
 

@@ -18,13 +18,14 @@ be tested on hand-made inputs:
 """
 from __future__ import annotations
 
+from .recording import WEAK  # excitation_report prefix: fitted, but not trusted alone
+
 DELAYS = ("actuation_delay", "sensor_delay")
 INDEPENDENT = ("obj", "tac")          # streams a joint-sensor delay leaves untouched
 DELAY_REL_MIN = 0.02                  # the independent streams must change by >= 2 % of their energy
 AMBIGUOUS_PAIRS = (("tilt", "object_mass"),)
 OBJECT_EFFECTS = ("object_mass", "com_offset", "internal_mass")
 STAND_INS = ("tilt", "contact_friction")
-WEAK = "weakly excited: "             # excitation_report prefix: fitted, but not trusted alone
 NOT_SEPARABLE = "not_separable"
 
 

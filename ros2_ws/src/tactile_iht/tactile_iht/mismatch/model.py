@@ -53,6 +53,12 @@ def crosstalk_kernel() -> np.ndarray:
     return k / k.sum(1, keepdims=True)
 
 
+def backlash_offset(beta, tau):
+    """Encoder reading minus link angle for a play of beta rad: the link rests on the side of the
+    gap the transmitted torque tau (N*m) pushes it to (smoothed over TAU0)."""
+    return beta * np.tanh(np.asarray(tau) / TAU0)
+
+
 def play(x: np.ndarray, h: float) -> np.ndarray:
     """Play (backlash) operator of half-width h along axis 0, vectorised over the other axes."""
     y = np.empty_like(x)
@@ -96,7 +102,7 @@ class Channel:
             # the link rests on the side of the gap the transmitted load pushes it to
             tau = sim.link_torque(rep.idx.dof_hand)
             k = np.clip(np.searchsorted(sim.t, t), 0, len(sim.t) - 1)
-            q = q - sen.backlash * np.tanh(tau[k] / TAU0)
+            q = q - backlash_offset(sen.backlash, tau[k])
         out["q"] = q
         if rec.has_object:
             out["obj_pos"] = sim.at("obj_pos", rec.t_pose)

@@ -4,8 +4,8 @@ Who calls it: `sim.world.World` (sim_node's `overlay` parameter) and `envs.IHTEn
 (`EnvConfig.overlay`) build their model with `build_overlay_model(cfg, ov)`: `apply_overlay_spec`
 before compiling (command delay via MuJoCo's actuator history, internal mass), `apply_overlay`
 after (gains, friction, damping, gravity, object). Sensor-side effects (joint-state delay,
-backlash, cross-talk, hysteresis, drift, saturation) are `apply_sensor_overlay` on arrays and
-`SensorStream` one sample at a time (sim_node's published joint states and raw field).
+backlash, cross-talk, hysteresis, drift, saturation) are `SensorStream`, one sample at a time
+(sim_node's published joint states and raw field), with the tool's own formulas (`model`).
 `load_overlay` validates a file against `SCHEMA`.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ import yaml
 
 from .. import constants as C
 from ..sim.scene import SceneConfig, SceneIndex, build_model, gravity_vector
-from .model import State, crosstalk_kernel, play
+from .model import State, backlash_offset, crosstalk_kernel
 
 VERSION = 1
 
@@ -231,19 +231,14 @@ def backlash_vector(ov: dict) -> np.ndarray | None:
     return _joint_vector(ov.get("sensor", {}).get("backlash_rad"), 0.0)
 
 
-BACKLASH_TAU_N_M = 0.005
-"""Torque scale of the backlash side switch q - beta tanh(tau / this), N*m."""
-
-
 class SensorStream:
-    """`apply_sensor_overlay` one sample at a time, for a simulator that publishes as it steps.
+    """The overlay's sensor effects one sample at a time, for a simulator that publishes as it steps.
 
     joints(t, q, qd, tau): the joint state to publish stamped t = the backlash-corrected sample
     of time t - joint_state_delay_s, linearly interpolated between physics samples (the first
     sample before there is history). field(t, field): cross-talk, hysteresis (the play operator,
-    state kept between calls), drift from the episode's first field sample, saturation. Over a
-    whole stream the outputs equal `apply_sensor_overlay` on the same arrays. reset() at a new
-    episode."""
+    state kept between calls), drift from the episode's first field sample, saturation. Backlash
+    uses the applied joint torque in place of the replay's link torque. reset() at a new episode."""
 
     def __init__(self, ov: dict):
         self.s = ov.get("sensor", {}) or {}
@@ -261,7 +256,7 @@ class SensorStream:
         """(q, qd, tau), each (16,): what the sensor reports at time t."""
         q = np.array(q, float)
         if self.beta is not None:
-            q = q - self.beta * np.tanh(np.asarray(tau) / BACKLASH_TAU_N_M)
+            q = q - backlash_offset(self.beta, tau)
         if self.delay <= 0:
             return q, np.array(qd, float), np.array(tau, float)
         h = self._hist
@@ -292,31 +287,3 @@ class SensorStream:
         if s.get("saturation_t"):
             f = np.clip(f, -s["saturation_t"], s["saturation_t"])
         return f
-
-
-def apply_sensor_overlay(ov: dict, t: np.ndarray, q: np.ndarray | None = None, tau: np.ndarray | None = None,
-                         field: np.ndarray | None = None) -> dict:
-    """Sensor-side effects on simulated streams: q (n, 16) rad with the applied torque tau (n, 16)
-    for backlash; field (n, 16, 3) T. Returns {"t_js": stamps, "q": ..., "field": ...}."""
-    s = ov.get("sensor", {})
-    out = {"t_js": t + s.get("joint_state_delay_s", 0.0)}
-    if q is not None:
-        q = np.array(q, float)
-        for n, beta in s.get("backlash_rad", {}).items():
-            j = C.JOINT_NAMES.index(n)
-            if tau is None:
-                raise ValueError("backlash in the overlay needs the applied joint torque tau")
-            q[:, j] -= beta * np.tanh(tau[:, j] / BACKLASH_TAU_N_M)
-        out["q"] = q
-    if field is not None:
-        f = np.array(field, float)
-        if s.get("taxel_crosstalk"):
-            f = f + s["taxel_crosstalk"] * np.einsum("ki,tia->tka", crosstalk_kernel(), f)
-        if s.get("hysteresis_t"):
-            f = play(f.reshape(len(f), -1), s["hysteresis_t"]).reshape(f.shape)
-        if s.get("drift_t_per_s"):
-            f = f + s["drift_t_per_s"] * (t - t[0])[:, None, None]
-        if s.get("saturation_t"):
-            f = np.clip(f, -s["saturation_t"], s["saturation_t"])
-        out["field"] = f
-    return out

@@ -23,7 +23,7 @@ MIN_DURATION_S = 4.0
 # the benchmark), where mass, COM offset and internal mass were not identified (docs/mismatch.md)
 OBJ_MOVE_MIN_M = 0.020
 OBJ_ROT_MIN_RAD = 0.26    # 15 deg
-WEAK = "weakly excited: "  # = decide.WEAK: the effect is fitted, but not trusted as a stand-in
+WEAK = "weakly excited: "  # excitation_report prefix: the effect is fitted, but not trusted as a stand-in
 MAX_GAP_S = 0.25          # a larger hole in a stream is a clock jump or a dropout, not jitter
 
 
