@@ -148,10 +148,15 @@ def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
     if not pm["dropped"]:
         assert pm["max_distance_m"] == pytest.approx(max(s["max_displacement_m"], 0.0), abs=1e-9)
     assert (out / "logs" / "sim_node.log").exists()
-    # lockstep: the policy decided at every 1/20 s of the episode, none held for stale input
+    # lockstep: the policy decided at every 1/20 s of the episode, none held for stale input, and
+    # each tick saw its own step's samples as the training env does: the joint state stamped at
+    # the boundary (age 0) and a tactile sample at most one 78 Hz period old (allowing one more
+    # period for a sample of the boundary step that arrives after its joint state).
     ticks = json.loads((tmp_path / "ticks.json").read_text())
     assert ticks["holds"] == {"stale": 0, "nonfinite": 0}
     assert len(ticks["wall_s"]) >= 40
+    assert max(ticks["joint_age_s"]) == pytest.approx(0.0, abs=1e-6)
+    assert max(ticks["tactile_age_s"]) <= 2.0 / C.RESKIN_HZ, ticks["tactile_age_s"]
 
 
 def test_sim_graph_bad_input(ckpt, tmp_path, capsys):

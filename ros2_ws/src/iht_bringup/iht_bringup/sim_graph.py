@@ -136,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="mismatch overlay YAML for sim_node (python -m tactile_iht.mismatch -> overlay.yaml)")
     ap.add_argument("--real-time-factor", type=float, default=1.0, help="sim s per wall s")
     ap.add_argument("--fast", action="store_true",
-                    help="as fast as possible in lockstep with the policy (real_time_factor 0, sim_node lockstep)")
+                    help="as fast as possible in lockstep with the policy (real_time_factor 0, sim_node and policy_node lockstep)")
     ap.add_argument("--record", action="store_true", help="run recorder_node (bag in <out>/bag) and evaluate it")
     ap.add_argument("--viewer", action="store_true", help="run viewer_node (rerun recording in <out>/viewer.rrd)")
     ap.add_argument("--out", default=None, help="output folder (logs, summary.json, bag, plots); default runs/sim_graph/<UTC time>")
@@ -156,7 +156,8 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
            "real_time_factor": 0.0 if a.fast else float(a.real_time_factor), **({"lockstep": True} if a.fast else {}),
            **({"overlay": str(Path(a.overlay).resolve())} if a.overlay else {}),
            **extra.get("sim_node", {})}
-    policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}), **extra.get("policy_node", {})}
+    policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}),
+              **({"lockstep": True} if a.fast else {}), **extra.get("policy_node", {})}
     labels = f"object={a.object},tilt_deg={a.tilt:g},seed={a.seed},mode={a.mode}"
     recorder = {"output": str(out / "bag"), "labels": labels, **extra.get("recorder_node", {})}
     viewer = {"rrd_path": str(out / "viewer.rrd"), "scene_object": a.object, **extra.get("viewer_node", {})}

@@ -11,3 +11,4 @@ policy_node:
     stale_s: 0.1
     tactile_topic: /reskin/tactile
     stats_path: ""
+    lockstep: false             # true: tick on the boundary joint state (sim_node lockstep; sim_graph --fast sets it)

@@ -8,7 +8,10 @@ Phases: wait for both inputs -> ramp the command linearly from the measured pose
 checkpoint's initial pose (`ramp_s`, then `settle_s` holding it) -> run the policy. A stale input
 (no sample within `stale_s`) or a non-finite network output holds the last target, is counted in
 diagnostics, and the policy resumes when fresh inputs return. The loop is a timer on the node's
-clock, so with use_sim_time it follows /clock (real time or faster).
+clock, so with use_sim_time it follows /clock (real time or faster). With `lockstep` (the
+simulation's lockstep mode) the joint state stamped at each control boundary starts the tick
+instead: /clock can run ahead of the sample queues, and a tick it started would see the samples
+of an earlier step.
 """
 from __future__ import annotations
 
@@ -56,6 +59,9 @@ class PolicyNodeConfig:
     """Tactile signs topic (PointCloud2 with fields sx, sy, sz)."""
     stats_path: str = ""
     """If set, write per-tick timing (JSON) here at shutdown (benchmarks)."""
+    lockstep: bool = False
+    """Tick on the joint state stamped at each control boundary, not on the clock (sim_node
+    lockstep, which waits at the boundary for this command): every tick sees its own step's samples."""
 
     def __post_init__(self) -> None:
         if not (1.0 <= float(self.rate_hz) <= 200.0):
@@ -136,7 +142,8 @@ class PolicyNode(Node):
         # The boundary is checked on every joint state (300 Hz) and by a timer at the rate, so a
         # tick late by the executor is run at the next chance rather than skipped by the timer.
         self.last_k = -1
-        self.create_timer(1.0 / self.cfg.rate_hz, self._maybe_tick)
+        if not self.cfg.lockstep:
+            self.create_timer(1.0 / self.cfg.rate_hz, self._maybe_tick)
         self.create_timer(1.0, self._diagnostics)
         self.get_logger().info(f"policy_node: {self.ckpt_path} ({self.rt.modality}, history {self.rt.spec.history}), "
                                f"{self.cfg.rate_hz} Hz, ramp {self.cfg.ramp_s} s")
@@ -155,7 +162,7 @@ class PolicyNode(Node):
         self.q_msg = msg
         self.q_t = seconds_from_stamp(msg.header.stamp)
         # A joint state stamped at a control boundary starts that tick even before /clock says so
-        # (in lockstep the simulation waits for this command at the boundary).
+        # (in lockstep the simulation waits for this command at the boundary, and only it does).
         self._maybe_tick(self.q_t)
 
     def _on_tactile(self, msg: PointCloud2) -> None:
@@ -180,7 +187,10 @@ class PolicyNode(Node):
         self.pub_cmd.publish(joint_state_msg(stamp, target))
 
     def _maybe_tick(self, at_least: float = -np.inf) -> None:
-        now = max(self.get_clock().now().nanoseconds * 1e-9, at_least)
+        # In lockstep only the joint state's stamp counts: the clock may already be at the boundary
+        # while this sample's queue still holds the steps before it.
+        clock = -np.inf if self.cfg.lockstep else self.get_clock().now().nanoseconds * 1e-9
+        now = max(clock, at_least)
         k = int(np.floor(now * self.cfg.rate_hz + 1e-6))
         if k > self.last_k and self._tick(now):
             self.last_k = k
