@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tactile_iht.envs.config import EnvConfig
+from tactile_iht.envs.config import EnvConfig, add_backend_args
 from tactile_iht.envs.iht_env import PRIV_DIM, IHTEnv
 from tactile_iht.envs.rewards import curriculum_scale, parse_reward_override
 from tactile_iht.policy.checkpoint import save_checkpoint
@@ -217,9 +217,11 @@ def main(argv=None) -> None:
     ap.add_argument("--overlay", default=None, help="mismatch overlay YAML applied to every env (docs/mismatch.md)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
+    add_backend_args(ap)
     a = ap.parse_args(argv)
     cfg = PPOConfig(total_steps=a.total_steps, horizon=a.horizon, epochs=a.epochs, minibatch=a.minibatch, seed=a.seed,
-                    env=EnvConfig(num_envs=a.num_envs, tactile=False, seed=a.seed, stagger_start=True))
+                    env=EnvConfig(num_envs=a.num_envs, tactile=False, seed=a.seed, stagger_start=True,
+                                  backend=a.backend, warp_device=a.warp_device))
     cfg.env.randomization.enabled = not a.no_randomization
     if a.friction_range is not None:
         cfg.env.randomization.friction_range = tuple(a.friction_range)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tactile_iht.envs.config import EnvConfig
+from tactile_iht.envs.config import EnvConfig, add_backend_args
 from tactile_iht.envs.iht_env import IHTEnv
 from tactile_iht.policy.checkpoint import load_checkpoint, save_checkpoint
 from tactile_iht.policy.networks import Student
@@ -159,10 +159,12 @@ def main(argv=None) -> None:
     ap.add_argument("--overlay", default=None, help="mismatch overlay YAML applied to every env (docs/mismatch.md)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
+    add_backend_args(ap)
     a = ap.parse_args(argv)
     cfg = StudentConfig(modality=a.modality, total_steps=a.total_steps, seed=a.seed,
                         env=EnvConfig(num_envs=a.num_envs, tactile=True, modality=a.modality, seed=a.seed + 17,
-                                      stagger_start=True, overlay=a.overlay))
+                                      stagger_start=True, overlay=a.overlay, backend=a.backend,
+                                      warp_device=a.warp_device))
     print(train(cfg, a.teacher, a.out, resume=a.resume, max_minutes=a.max_minutes))
 
 

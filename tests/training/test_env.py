@@ -144,14 +144,3 @@ def test_runtime_observation_equals_training_env(tmp_path):
         assert not (term.any() or trunc.any())
         assert np.allclose(env.target[0], res.target)
     env.close()
-
-
-def test_backend_selection():
-    from tactile_iht.envs.warp_backend import WarpUnavailable, make_env
-    with pytest.raises(ValueError, match="unknown backend"):
-        make_env(EnvConfig(num_envs=1), backend="tpu")
-    with pytest.raises(WarpUnavailable, match="backend='cpu'"):
-        make_env(EnvConfig(num_envs=1), backend="warp")
-    env = make_env(EnvConfig(num_envs=1, tactile=False))
-    assert isinstance(env, IHTEnv)
-    env.close()

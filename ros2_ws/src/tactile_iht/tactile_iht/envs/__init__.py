@@ -1,1 +1,1 @@
-"""Vectorized in-hand translation environments (CPU MuJoCo; a MuJoCo Warp stub)."""
+"""Vectorized in-hand translation environments (MuJoCo on CPU threads or on MuJoCo Warp)."""

@@ -7,6 +7,8 @@ from ..sim.objects import get_object
 from ..sim.scene import MAX_TILT_DEG
 from ..tactile.skin import check_modality
 
+BACKENDS = ("cpu", "warp")
+
 
 @dataclass
 class Box:
@@ -129,7 +131,12 @@ class EnvConfig:
     capsule contacts are analytic, the cylinder's are not (measured: narrow phase 5-15x, a physics
     step ~2x faster here). The rounded ends change little for an object lying on its side."""
     nthread: int = 2
-    """Worker threads for stepping and the skin model."""
+    """Worker threads for stepping and the skin model (backend "cpu")."""
+    backend: str = "cpu"
+    """"cpu": MuJoCo on CPU threads (sim.batch.BatchSim); "warp": MuJoCo Warp, every env one world
+    of one device model (sim.warp_batch.WarpBatchSim; float32, for GPUs)."""
+    warp_device: str = ""
+    """Warp device for backend "warp" ("cuda:0", "cpu"); "" = warp's default (the GPU if there is one)."""
     seed: int = 0
     """Seed of every random draw."""
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
@@ -156,6 +163,8 @@ class EnvConfig:
             raise ValueError(f"goal_range must satisfy -0.2 <= low <= high <= 0.2 m, got {self.goal_range}")
         if self.nthread < 1:
             raise ValueError(f"nthread must be >= 1, got {self.nthread}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         r = self.randomization
         if not (0.01 <= r.friction_range[0] <= r.friction_range[1] <= 10):
             raise ValueError(f"randomization.friction_range must be within [0.01, 10], got {r.friction_range}")
@@ -167,3 +176,11 @@ class EnvConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def add_backend_args(ap) -> None:
+    """--backend / --warp-device on a training command line (argparse), for EnvConfig."""
+    ap.add_argument("--backend", choices=BACKENDS, default="cpu",
+                    help="physics: MuJoCo on CPU threads, or MuJoCo Warp (GPU; float32)")
+    ap.add_argument("--warp-device", default="", help='warp device for --backend warp ("cuda:0"); default: warp\'s')
+

@@ -1,4 +1,4 @@
-"""Vectorized in-hand translation environment on CPU MuJoCo (Gymnasium-style, auto-reset).
+"""Vectorized in-hand translation environment on MuJoCo (Gymnasium-style, auto-reset).
 
     env = IHTEnv(EnvConfig(num_envs=64))
     obs, info = env.reset(seed=0)
@@ -13,6 +13,9 @@ law inside each (position actuators; tactile_iht.pd). Targets integrate exactly 
 Termination (a drop) and truncation (the 20 s limit) are separate. Envs that finish are reset
 inside `step`; the observation they ended on is in info["final_obs"] (same dict, rows of the done
 envs valid) for value bootstrapping, and info["episode"] holds their episode statistics.
+
+The physics runs on CPU threads (EnvConfig.backend "cpu", the default) or on MuJoCo Warp
+("warp": one device model, every env a world); everything else is the same code on the host.
 """
 from __future__ import annotations
 
@@ -75,7 +78,11 @@ class IHTEnv:
         if cfg.capsules:
             for m in models:
                 cylinders_to_capsules(m)
-        self.sim = BatchSim(models, nthread=cfg.nthread, seed=cfg.seed)
+        if cfg.backend == "warp":
+            from ..sim.warp_batch import WarpBatchSim
+            self.sim = WarpBatchSim(models, seed=cfg.seed, device=cfg.warp_device or None)
+        else:
+            self.sim = BatchSim(models, nthread=cfg.nthread, seed=cfg.seed)
         self.length = 2 * obj.half_length * self.scale
         self.spec = PolicySpec(modality=cfg.modality, kind="teacher", priv_dim=PRIV_DIM)
         self.builder = ObservationBuilder(self.spec, n)
@@ -202,7 +209,7 @@ class IHTEnv:
             d.xfrc_applied[:] = 0.0
             self.target[i] = tgt
             self.sim.ctrl[i] = tgt
-            self.sim._gather(i)
+            self.sim.sync_from_host(i)
         self.joint_bias[ids] = self.rng.normal(0, r.joint_noise_bias, (n, 16)) if r.enabled else 0.0
         self.action_bias[ids] = self.rng.normal(0, r.action_noise_bias, (n, 16)) if r.enabled else 0.0
         self.push[ids] = 0.0
@@ -262,9 +269,7 @@ class IHTEnv:
                 self.push *= decay
                 new = self.rng.random(self.n) < r.push_prob
                 self.push[new] = self.rng.normal(0, 1, (new.sum(), 3)) * self.mass[new, None] * r.push_scale
-            applied = self.push * (2.0 / C.SUBSTEPS)
-            for i in range(self.n):
-                self.sim.datas[i].xfrc_applied[self.obj_body, :3] = applied[i]
+            self.sim.set_object_force(self.push * (2.0 / C.SUBSTEPS))
         ctrl = np.clip(ctrl, C.JOINT_LOWER, C.JOINT_UPPER)
         self.sim.step(ctrl, post_step=self._tactile_hook if self.skin is not None else None)
         self.t += 1

@@ -104,6 +104,16 @@ class BatchSim:
             self.ctrl[:] = ctrl
         self._map(nstep, post_step)
 
+    def sync_from_host(self, i: int) -> None:
+        """Env i's model or data was edited in place (a reset, new PD gains): refresh its arrays.
+        (On this backend the copies are the simulation; the Warp backend uploads them here.)"""
+        self._gather(i)
+
+    def set_object_force(self, force: np.ndarray) -> None:
+        """(N, 3) world-frame force on each env's object body (N), held until changed."""
+        for d, f in zip(self.datas, np.asarray(force, dtype=np.float64)):
+            d.xfrc_applied[self.idx.obj_body, :3] = f
+
     def forward(self) -> None:
         """Recompute derived quantities and refresh the arrays without stepping."""
         self._map(0, None)
