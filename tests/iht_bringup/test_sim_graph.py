@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from iht_bringup.graph import sim_graph
+from iht_bringup.graph import NodeProc, sim_graph
 from iht_bringup.graph_monitor import GraphMonitor
 from iht_bringup.sim_graph import Supervisor
 from sim_bridge.sim_node import TOPIC_MODEL_SIGNS
@@ -178,3 +178,49 @@ def test_a_node_that_dies_stops_the_graph_with_its_reason(tmp_path):
     assert r.returncode == 1, text
     assert "policy_node exited with code 2" in text and "policy checkpoint not found" in text, text
     assert "sim_node=0" in text, text   # the survivors were stopped cleanly
+
+
+HANGING_NODE = '''
+import time
+from rclpy.node import Node
+from tactile_iht.rosutil import run_node
+
+class Hangs(Node):
+    def __init__(self):
+        super().__init__("hangs")
+        self.create_timer(0.1, lambda: print("ready", flush=True))   # spinning
+
+    def close(self):            # a teardown that never returns, as a stuck DDS teardown would
+        while True:
+            time.sleep(0.05)
+
+raise SystemExit(run_node(Hangs))
+'''
+
+
+class ScriptProc(NodeProc):
+    """A node process from a Python source string (injected faults), supervised like the others."""
+
+    def __init__(self, name, source):
+        super().__init__(name, "iht_bringup", "sim_graph")
+        self.source = source
+
+    def is_installed(self):
+        return True
+
+    def command(self):
+        return [sys.executable, "-c", self.source]
+
+
+def test_a_node_stuck_at_shutdown_is_killed_with_its_stack_in_the_log(tmp_path):
+    sup = Supervisor([ScriptProc("hangs", HANGING_NODE)], tmp_path / "logs", echo=lambda *_: None)
+    sup.start()
+    log = tmp_path / "logs" / "hangs.log"
+    t_end = time.monotonic() + 30
+    while "ready" not in log.read_text().splitlines():   # (the log's first line is the command itself)
+        assert time.monotonic() < t_end, log.read_text()
+        time.sleep(0.1)
+    codes = sup.stop(timeout_s=1.0)   # SIGINT ignored in close(), SIGTERM too, then SIGUSR1 + SIGKILL
+    assert codes == {"hangs": -9}
+    text = log.read_text()
+    assert "in close" in text and "in run_node" in text, text   # faulthandler's stack: where it hung

@@ -96,6 +96,15 @@ class Supervisor:
                 break
             if sig != signal.SIGINT:
                 self.echo(f"[sim_graph] {', '.join(r.proc.name for r in live)} still running: sending {sig.name}")
+            if sig == signal.SIGKILL:
+                # Before killing it: its Python stacks into its log (tactile_iht.rosutil.run_node).
+                for r in live:
+                    try:
+                        r.popen.send_signal(signal.SIGUSR1)
+                    except ProcessLookupError:
+                        pass
+                time.sleep(0.5)
+                self.echo(f"[sim_graph] stacks of {', '.join(r.proc.name for r in live)} at the end of their logs in {self.log_dir}")
             for r in live:
                 try:
                     r.popen.send_signal(sig)

@@ -7,6 +7,8 @@ This is the only core module that imports rclpy, and only node modules import it
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
+import signal
 import typing
 from typing import Any, Callable, Sequence, TypeVar
 
@@ -217,7 +219,10 @@ def cloud_fields(msg: PointCloud2, names: Sequence[str]) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------------------
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Standard node main: init, build, spin, and always destroy and shut down. Returns an exit code."""
+    """Standard node main: init, build, spin, and always destroy and shut down. Returns an exit code.
+    SIGUSR1 prints every thread's Python stack to stderr (the node's log): the supervisor sends it
+    to a node that ignored SIGINT and SIGTERM, before it kills it, so the log says where it hung."""
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node = None
     code = 0
