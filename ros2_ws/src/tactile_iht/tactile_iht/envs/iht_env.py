@@ -209,7 +209,7 @@ class IHTEnv:
             d.xfrc_applied[:] = 0.0
             self.target[i] = tgt
             self.sim.ctrl[i] = tgt
-            self.sim.sync_from_host(i)
+        self.sim.sync_from_host(ids)
         self.joint_bias[ids] = self.rng.normal(0, r.joint_noise_bias, (n, 16)) if r.enabled else 0.0
         self.action_bias[ids] = self.rng.normal(0, r.action_noise_bias, (n, 16)) if r.enabled else 0.0
         self.push[ids] = 0.0

@@ -104,10 +104,11 @@ class BatchSim:
             self.ctrl[:] = ctrl
         self._map(nstep, post_step)
 
-    def sync_from_host(self, i: int) -> None:
-        """Env i's model or data was edited in place (a reset, new PD gains): refresh its arrays.
-        (On this backend the copies are the simulation; the Warp backend uploads them here.)"""
-        self._gather(i)
+    def sync_from_host(self, ids) -> None:
+        """The models or data of envs `ids` were edited in place (a reset, new PD gains): refresh
+        their arrays. (On this backend the copies are the simulation; the Warp backend uploads them.)"""
+        for i in np.atleast_1d(ids):
+            self._gather(int(i))
 
     def set_object_force(self, force: np.ndarray) -> None:
         """(N, 3) world-frame force on each env's object body (N), held until changed."""

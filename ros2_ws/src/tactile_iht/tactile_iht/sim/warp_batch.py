@@ -99,8 +99,7 @@ class WarpBatchSim(BatchSim):
             self._upload_model(name, np.arange(self.n))
         self._xfrc = np.zeros((self.n, m0.nbody, 6))
         self._ctrl_all = np.stack([d.ctrl for d in self.datas])
-        for i in range(self.n):
-            self._upload_state(np.array([i]))
+        self._upload_state(np.arange(self.n))
 
     # ------------------------------------------------------------------------------ host -> device
     def _set_rows(self, arr, ids: np.ndarray, values: np.ndarray) -> None:
@@ -119,13 +118,15 @@ class WarpBatchSim(BatchSim):
         self._xfrc[ids] = np.stack([h.xfrc_applied for h in hosts])
         self._ctrl_all[ids] = np.stack([h.ctrl for h in hosts])
 
-    def sync_from_host(self, i: int) -> None:
-        """Env i's host model or data was edited (a reset, new PD gains): copy it to world i."""
-        ids = np.array([i])
+    def sync_from_host(self, ids) -> None:
+        """The host models or data of envs `ids` were edited (a reset, new PD gains): copy them to
+        their worlds (one transfer per field for all of them)."""
+        ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
         for name in self.batched:
             self._upload_model(name, ids)
         self._upload_state(ids)
-        self._gather(i)                         # the host data was forwarded by the reset
+        for i in ids:
+            self._gather(i)                     # the host data was forwarded by the reset
 
     def set_object_force(self, force: np.ndarray) -> None:
         self._xfrc[:, self.idx.obj_body, :3] = force
