@@ -89,7 +89,15 @@ def main(work: str, port: int, node_exe: str) -> None:
     out["node_rc"] = node_p.returncode
     out["node_exit_s"] = time.monotonic() - t_term
     emu.send_signal(signal.SIGINT)
-    emu.communicate(timeout=10)
+    try:
+        emu.communicate(timeout=30)   # (10 s was once too short on this shared machine)
+    except subprocess.TimeoutExpired:
+        emu.send_signal(signal.SIGUSR1)   # the emulator prints its threads' stacks
+        time.sleep(0.5)
+        emu.kill()
+        print("RESULT " + json.dumps({"error": "the emulator ignored SIGINT for 30 s",
+                                      "emu_out": emu.communicate()[0][-4000:]}), flush=True)
+        return
     with open(emu_log) as f:
         log = json.load(f)
     out["emu_tail"] = [[e[1], e[2] if e[1] != "torque" else (e[2] == [0] * 16)] for e in log["events"][-8:]]

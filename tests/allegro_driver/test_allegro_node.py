@@ -29,7 +29,7 @@ def test_allegro_node_against_emulator(tmp_path):
     script = (f"ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; "
               f"exec {sys.executable} {HERE}/allegro_graph_check.py {tmp_path} 43120 {exe}")
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    p = subprocess.run(["unshare", "-n", "bash", "-c", script], env=env, capture_output=True, text=True, timeout=90)
+    p = subprocess.run(["unshare", "-n", "bash", "-c", script], env=env, capture_output=True, text=True, timeout=150)
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
     assert p.returncode == 0 and lines, p.stdout[-3000:] + p.stderr[-3000:]
     r = json.loads(lines[-1][7:])

@@ -70,7 +70,7 @@ def test_raw_sim_graph_rates_policy_and_clean_shutdown(steady_ckpt, tmp_path):
             time.sleep(0.1)
         w1 = time.monotonic()
     finally:
-        codes = sup.stop()
+        codes = sup.stop(timeout_s=30.0)   # (SIGINT to exit; 10 s was once too short here under load)
         mon.stop()
     assert codes == {"sim_node": 0, "binarizer_node": 0, "policy_node": 0}, codes
     for r in sup.running:

@@ -48,10 +48,13 @@ def graph(tmp_path):
     for p in reversed(procs):
         p.send_signal(signal.SIGINT)
         try:
-            outs.append(p.communicate(timeout=10)[0])
+            # (30 s: on this shared machine a clean exit took >10 s once, right after a demo run)
+            outs.append(p.communicate(timeout=30)[0])
         except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGUSR1)   # the nodes' run_node prints their stacks: where it hung
+            time.sleep(0.5)
             p.kill()
-            outs.append("killed")
+            outs.append("killed; output with stacks:\n" + p.communicate()[0][-4000:])
     for p, out in zip(reversed(procs), outs):
         assert p.returncode == 0, out
         assert "Traceback" not in out, out
