@@ -87,3 +87,16 @@ def test_sensor_delay_in_contact_named_from_the_object_and_tactile_timing():
     assert a.accepted[0]["effects"][0]["effect"] == "sensor_delay"
     assert a.accepted[0]["delay_evidence"]["change"] < 0
     assert a.state.sensor.sensor_delay == pytest.approx(0.03, rel=0.2)
+
+
+def test_joint_stiffness_outside_the_library_is_unexplained_not_named(tmp_path):
+    """A joint spring (MuJoCo's joint stiffness in the truth; the library has no such term):
+    backlash fits part of it, but what it leaves is a line in the joint angle, so nothing is named."""
+    cfg, tr, ho = _pair("free", {"joint_stiffness": {"k": 0.05}}, 24)
+    a = analyze(cfg, [tr], [ho], progress=lambda s: None)
+    assert a.verdict == "unexplained" and a.accepted == []
+    q = [u for u in a.unexplained if u["group"] == "q"]
+    assert q and q[0]["line_in_q_share"] >= 0.5 and "outside_library" in q[0]
+    assert all("line in the joint angle" in x["reason"] for x in a.ambiguous)
+    js = write_report(a, tmp_path)
+    assert js["verdict"] == "unexplained" and "a line in each joint's angle" in (tmp_path / "report.md").read_text()

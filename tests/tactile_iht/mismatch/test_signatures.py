@@ -76,3 +76,17 @@ def test_crosstalk_score():
     K = np.array([[0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]], float)
     assert S.crosstalk_score(0.3 * pred @ K.T + 0.01 * rng.standard_normal((2000, 4)), pred, K) > 0.9
     assert abs(S.crosstalk_score(rng.standard_normal((2000, 4)), pred, K)) < 0.1
+
+
+def test_line_share_of_a_line_in_q_and_of_noise():
+    from tactile_iht.mismatch.signatures import line_share
+    rng = np.random.default_rng(0)
+    n = 20000
+    q_tr, q_he = rng.uniform(-1, 1, (n, 2)), rng.uniform(-1, 1, (n, 2))
+    # residual = 0.6 (q - 0.2) + unit noise: the line's share of the held-out energy is
+    # E[(0.6 (q - 0.2))^2] / (that + 1) with q ~ U(-1, 1): 0.36 (1/3 + 0.04) = 0.1344 -> 0.1344 / 1.1344
+    line = lambda q: 0.6 * (q - 0.2)
+    r_tr, r_he = line(q_tr) + rng.normal(0, 1, (n, 2)), line(q_he) + rng.normal(0, 1, (n, 2))
+    assert line_share(r_tr, q_tr, r_he, q_he) == pytest.approx(0.1344 / 1.1344, abs=0.01)
+    # pure noise: nothing to remove (a line fitted on other data removes nothing, slightly negative)
+    assert abs(line_share(rng.normal(0, 1, (n, 2)), q_tr, rng.normal(0, 1, (n, 2)), q_he)) < 0.005

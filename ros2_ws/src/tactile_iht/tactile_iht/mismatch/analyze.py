@@ -15,13 +15,16 @@ from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds, ti
 from .model import Channel, State
 from .recording import Recording, excitation_report, validate
 from .replay import Replayer
-from .signatures import lag_xcorr, ljung_box_p, psd_peak, reversal_ratio
+from .signatures import lag_xcorr, line_share, ljung_box_p, psd_peak, reversal_ratio
 
 DBIC_MAX = -10.0      # accept only if Delta BIC (n_eff-corrected) is below this
 HELD_GAIN_MIN = 0.05  # and the held-out residual energy falls by at least 5 %
 LATER_GAIN_MIN = 0.10  # a second/third effect must earn more: model-form error of the first is not a new effect
 Z95 = 1.96
 UNEXPLAINED_RATIO = 1.5  # normalised residual RMS (1 = noise floor) above which a group is "not explained"
+LINE_SHARE_MIN = 0.5     # share of the joint remainder that a line in q explains: a structured remainder
+# (benchmark: joint stiffness 0.93 after backlash was fitted to it, the coulomb+tilt pair 0.74 after
+# coulomb with tilt not found; every other case <= 0.19)
 
 
 @dataclass
@@ -155,6 +158,17 @@ def group_rms(prob: Problem, st: State, chans) -> dict[str, float]:
         for g, blk in prob.blocks(c, s[0], st, {}).items():
             acc.setdefault(g, []).append(blk.ravel())
     return {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
+
+
+def joint_line_share(prob: Problem, st: State) -> float:
+    """signatures.line_share of the joint residual (normalised) along the measured joint angles:
+    fitted on the training recordings, scored on the held-out ones."""
+    parts = {}
+    for name, chans in (("train", prob.train), ("held", prob.held)):
+        sims = prob.simulate(chans, [st])
+        r = [prob.blocks(c, s[0], st, {})["q"] for c, s in zip(chans, sims)]
+        parts[name] = (np.concatenate(r), np.concatenate([c.rec.q for c in chans]))
+    return line_share(*parts["train"], *parts["held"])
 
 
 def chaos_floor(prob: Problem, st: State, n: int = 3) -> dict[str, float]:
@@ -311,12 +325,16 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     for g, v in res.residual["after"]["held"].items():
         b = res.residual["before"]["held"][g]
         lim = UNEXPLAINED_RATIO * np.sqrt(1.0 + floor.get(g, 0.0) ** 2)
-        if v > lim and (b ** 2 - 1) > 0 and (v ** 2 - 1) / (b ** 2 - 1) > 0.2:
-            where = [c for c in res.locate["after"]["channels"] if c["channel"].startswith(
-                {"q": "joint", "obj": "obj", "tac": "taxel"}[g])][:4]
-            res.unexplained.append({"group": g, "held_rms_norm": v, "before": b,
-                                    "excess_left": float((v ** 2 - 1) / (b ** 2 - 1)), "top_channels": where,
-                                    "windows": res.locate["after"]["windows"][:3]})
+        if v <= lim or (b ** 2 - 1) <= 0:
+            continue
+        entry = {"group": g, "held_rms_norm": v, "before": b, "excess_left": float((v ** 2 - 1) / (b ** 2 - 1)),
+                 "top_channels": [c for c in res.locate["after"]["channels"] if c["channel"].startswith(
+                     {"q": "joint", "obj": "obj", "tac": "taxel"}[g])][:4],
+                 "windows": res.locate["after"]["windows"][:3]}
+        if g == "q" and _joint_structure(res, prob, state, entry, b, v, progress):
+            continue
+        if entry["excess_left"] > 0.2:
+            res.unexplained.append(entry)
     # stand-ins: with the object barely moving, a whole-hand/contact effect that explains only part
     # of the data may fit because of the object-side effects that cannot be tested here
     named = [e["effect"] for x in res.accepted for e in x["effects"]]
@@ -341,7 +359,9 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
                 keep.append(x)
         res.accepted = keep
     res.unchecked = decide.weak_object_effects(rep) if has_obj else []
-    if res.ambiguous and not res.accepted:
+    if not res.accepted and any(u.get("outside_library") for u in res.unexplained):
+        res.verdict = "unexplained"      # structured, and not by anything the library has
+    elif res.ambiguous and not res.accepted:
         res.verdict = "ambiguous"        # something was found, the data cannot name it
     elif res.unexplained:
         res.verdict = "unexplained" if not res.accepted else "partly_explained"
@@ -354,6 +374,51 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
                             "(see ambiguous): the value is reliable, the name is not")
     res.runtime_s = time.time() - t_start
     return res
+
+
+def _joint_structure(res: Analysis, prob: Problem, state: State, entry: dict, before: float, after: float,
+                     progress) -> bool:
+    """The joint residual left, tested against a term the library lacks: one line per joint in the
+    joint angle (a joint spring, a position-dependent torque), fitted on the training recordings and
+    scored on the held-out ones. Tested even when most of the excess is gone (20 % of a large
+    residual is still far above noise). If the remainder is such a line, it is reported; if that line
+    also explains the residual before anything was fitted at least as well as the accepted effects
+    did, the joint-side effects are stand-ins for it and are not named. True if reported."""
+    entry["line_in_q_share"] = share = joint_line_share(prob, state)
+    progress(f"[mismatch] joint residual left: {100 * share:.0f} % of it is a line in the joint angle")
+    if share < LINE_SHARE_MIN:
+        return False
+    entry["structure"] = "a line in each joint's angle (a position-dependent torque)"
+    res.unexplained.append(entry)
+    line_before = joint_line_share(prob, State())
+    gain = 1.0 - after ** 2 / before ** 2
+    entry["line_before_share"], entry["accepted_gain"] = line_before, gain
+    if res.accepted and line_before >= gain:
+        entry["outside_library"] = ("a line in each joint's angle: a joint spring or another position-dependent "
+                                    f"torque, which no library effect models (it explains {100 * line_before:.0f} % "
+                                    f"of the joint residual, the accepted effects {100 * gain:.0f} %)")
+        _demote_joint_stand_ins(res, share, progress)
+    return True
+
+
+def _demote_joint_stand_ins(res: Analysis, share: float, progress) -> None:
+    """The joint remainder is structured along q (outside the library): the accepted effects that act
+    on the joints fitted part of it and may be stand-ins; they are reported, not named."""
+    keep = []
+    for x in res.accepted:
+        effs = [e["effect"] for e in x["effects"]]
+        if any(BY_NAME[n].needs for n in effs):
+            keep.append(x)
+            continue
+        progress(f"[mismatch] {','.join(effs)}: leaves a joint residual that is {100 * share:.0f} % a line in q -> not named")
+        res.ambiguous.append(dict(x, status="ambiguous", alternatives=effs,
+                                  estimates={n: _estimate(x, BY_NAME[n]) for n in effs},
+                                  reason=f"fits part of the joint residual, but {100 * share:.0f} % of what it leaves "
+                                         "is a line in the joint angle, which no library effect models: it may "
+                                         "stand in for an effect outside the library (e.g. joint stiffness)",
+                                  fix="check the joints for a spring-like torque (hold poses across the range: the "
+                                      "error grows with the angle); the simulator needs that term, not this one"))
+    res.accepted = keep
 
 
 def _decide_delay(win: dict, round_s: dict, passes, floor_rss: dict, rep: dict, progress) -> tuple[dict, str]:

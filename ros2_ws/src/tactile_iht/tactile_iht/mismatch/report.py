@@ -116,6 +116,8 @@ def write_report(a: Analysis, out: str | Path, tilt_deg: float = 0.0) -> dict:
             L.append(f"- {u['group']}: held-out residual {u['held_rms_norm']:.1f} x noise ({100 * u['excess_left']:.0f} % of the "
                      f"excess left); channels " + ", ".join(c["channel"] for c in u["top_channels"]) +
                      "; windows " + ", ".join(f"{w['recording']} {w['t0']:.0f}-{w['t1']:.0f} s" for w in u["windows"]))
+            if u.get("structure"):
+                L.append(f"  - {100 * u['line_in_q_share']:.0f} % of it is {u.get('outside_library') or u['structure']}")
         L.append("")
     L += ["## All candidates (round 1)", "", "| effect | dBIC | held-out gain | CI excludes null |", "|---|---|---|---|"]
     for x in sorted(a.candidates, key=lambda x: x["dbic"]):

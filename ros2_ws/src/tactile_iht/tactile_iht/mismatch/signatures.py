@@ -141,3 +141,19 @@ def ljung_box_p(r: np.ndarray, lags: int = 20) -> float:
     ac = np.array([x[k:] @ x[:-k] / den for k in range(1, lags + 1)])
     q = n * (n + 2) * np.sum(ac ** 2 / (n - np.arange(1, lags + 1)))
     return float(stats.chi2.sf(q, lags))
+
+
+def line_share(r_train: np.ndarray, x_train: np.ndarray, r_held: np.ndarray, x_held: np.ndarray) -> float:
+    """Share of the held-out residual energy that one line per column, r ~ a + b x, fitted on the
+    training residual, removes: 1 - sum((r_h - a - b x_h)^2) / sum(r_h^2) over all columns
+    (n, c arrays; a column's line is kept only where it helps on the training data).
+    0: no structure along x; 1: the residual is that line. Fitted on one set and scored on the
+    other, so noise alone gives about 0."""
+    rt, xt, rh, xh = (np.asarray(a, float) for a in (r_train, x_train, r_held, x_held))
+    num, den = 0.0, float(np.sum(rh ** 2))
+    for j in range(rt.shape[1]):
+        X = np.column_stack([np.ones(len(xt)), xt[:, j]])
+        coef, *_ = np.linalg.lstsq(X, rt[:, j], rcond=None)
+        pred = coef[0] + coef[1] * xh[:, j]
+        num += float(np.sum((rh[:, j] - pred) ** 2))
+    return float(1.0 - num / den) if den > 0 else 0.0
