@@ -41,8 +41,11 @@ CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.
 CONTACT_MORE = [{"sensor_delay": {"d": 0.03}}, {"saturation": {"L": 3e-5}}, {"sensor_hysteresis": {"h": 2e-6}},
                 {"drift": {"rate": 5e-7}}, {"object_mass": {"scale": 2.0}}, {"com_offset": {"c": [0.0, 0.0, 0.015]}},
                 {"internal_mass": {"m": 0.03, "f": 4.0}}]
-CONTACT_LIBRARY = ["actuation_delay", "sensor_delay", "tilt", "object_mass", "com_offset", "contact_friction",
-                   "taxel_crosstalk", "sensor_hysteresis", "drift", "saturation"]
+# Candidates on contact recordings: the joint-side friction/gain/backlash fits are left to the
+# free-motion cases (runtime). internal_mass was missing here although a contact case conceals it,
+# so the benchmark could not name it (added in session 3).
+CONTACT_LIBRARY = ["actuation_delay", "sensor_delay", "tilt", "object_mass", "com_offset", "internal_mass",
+                   "contact_friction", "taxel_crosstalk", "sensor_hysteresis", "drift", "saturation"]
 
 
 def estimate(a, name: str, truth: dict) -> tuple[float, float] | None:

@@ -18,7 +18,10 @@ OV = {"mismatch_overlay": 1, "engine": {"torque_scale": {J2: 0.8}, "frictionloss
       "object": {"mass_scale": 1.5, "pad_friction": 0.4}, "sensor": {}}
 # what the overlay may change in a model; everything else must stay as the plain env built it
 TOUCHED = {"dof_frictionloss", "actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "body_mass",
-           "body_inertia", "geom_friction", "geom_priority"}
+           "body_inertia", "geom_friction", "geom_priority",
+           # what MuJoCo derives from masses and geometry, recomputed by mj_setConst after the mass edit
+           "body_invweight0", "dof_invweight0", "dof_M0", "body_subtreemass", "body_sameframe", "bvh_aabb",
+           "dof_length"}
 
 
 def write(tmp_path, ov, name="overlay.yaml"):

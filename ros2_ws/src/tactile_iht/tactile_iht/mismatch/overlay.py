@@ -200,6 +200,8 @@ def apply_overlay(model: mujoco.MjModel, ov: dict) -> None:
     if "pad_friction" in obj:
         model.geom_priority[idx.pad_geom] = 1
         model.geom_friction[idx.pad_geom, 0] = obj["pad_friction"]
+    if "mass_scale" in obj or "com_offset" in obj:
+        mujoco.mj_setConst(model, mujoco.MjData(model))   # inverse weights, subtree masses (replay.model_for)
 
 
 def build_overlay_model(cfg: SceneConfig, ov: dict) -> mujoco.MjModel:

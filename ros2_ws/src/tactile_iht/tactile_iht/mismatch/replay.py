@@ -97,6 +97,7 @@ class Replayer:
             raise ValueError(f"{rec.name} has an object pose stream but the scene config has object 'none'")
         self.base = tool_model(cfg)
         m = self.base
+        self._const_data = mujoco.MjData(m)   # scratch for mj_setConst in model_for
         self.idx = SceneIndex.of(m)
         self.fric = np.array([m.actuator(f"mm_fric_{i}").id for i in range(16)])
         self.visc = np.array([m.actuator(f"mm_visc_{i}").id for i in range(16)])
@@ -188,6 +189,11 @@ class Replayer:
             f = p.internal_freq if p.internal_mass > 0 else DORMANT_HZ
             m.jnt_stiffness[self.internal_jnt] = mi * (2 * np.pi * f) ** 2
             m.dof_damping[m.jnt_dofadr[self.internal_jnt]] = 2 * (0.1 if p.internal_mass > 0 else 0.7) * mi * 2 * np.pi * f
+            # Masses, inertias and the COM feed constants MuJoCo derives at compile time (the bodies'
+            # and dofs' inverse weights that set contact softness, subtree masses): recompute them,
+            # or a heavier object is simulated with the nominal one's contacts (before this, doubling
+            # the mass left a held-out joint residual of 216x noise against 239x; now 2.6x).
+            mujoco.mj_setConst(m, self._const_data)
         return m
 
     def perturbed_states(self, n: int, sigma_q: float = 5e-5, sigma_pos: float = 1e-4, seed: int = 0) -> np.ndarray:

@@ -176,8 +176,9 @@ def _sensor_effects(field: np.ndarray, t: np.ndarray, effects: dict) -> np.ndarr
 
 
 def generate(scenario: str, effects: dict, seed: int, duration: float = 20.0, kind: str = "excite",
-             name: str | None = None) -> tuple[Recording, dict]:
-    """One recording with concealed `effects` ({effect: {param: value}}). Returns (recording, labels)."""
+             name: str | None = None, amp: float | None = None) -> tuple[Recording, dict]:
+    """One recording with concealed `effects` ({effect: {param: value}}). Returns (recording, labels).
+    `amp`: command amplitude about the start pose, rad (default: 0.12 around a grasp, 0.45 free)."""
     unknown = set(effects) - set(LIBRARY_TRUTH) - set(OUT_OF_LIBRARY)
     if unknown:
         raise ValueError(f"unknown truth effects {sorted(unknown)}")
@@ -188,12 +189,12 @@ def generate(scenario: str, effects: dict, seed: int, duration: float = 20.0, ki
     dt = model.opt.timestep
     if scenario == "contact":
         g = scripted_grasp(model, data, np.random.default_rng(seed), close_s=1.0, settle_s=0.6)
-        center, amp = g.target, 0.12
+        center, amp = g.target, 0.12 if amp is None else float(amp)
         data.time = 0.0
     else:
         center = 0.5 * (np.array([0.0, 0.3, 0.3, 0.3] * 3 + [1.3, 0.1, 0.0, 0.0]) +
                         np.array([0.0, 1.0, 1.1, 0.9] * 3 + [1.3, 0.5, 0.6, 0.6]))
-        amp = 0.45
+        amp = 0.45 if amp is None else float(amp)
         reset_data(model, data, center)
     t_cmd, q_cmd = commands(kind, duration, rng, center, amp)
     # the recording starts at rest: pre-roll at the first target (settles under gravity / on the

@@ -1,0 +1,45 @@
+"""The tool's edited models against models compiled with the same physics: an edit after compile
+must also update what MuJoCo derives at compile time (inverse weights, subtree masses), or the
+candidate is simulated with the nominal object's contact softness."""
+import numpy as np
+
+from tactile_iht.mismatch.overlay import apply_overlay
+from tactile_iht.mismatch.replay import EngineParams, Replayer, tool_model
+from tactile_iht.mismatch.synthetic import generate
+from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model
+
+DERIVED = ("body_invweight0", "dof_invweight0", "body_subtreemass")
+
+
+def _compare(edited, compiled, idx):
+    ob = idx.obj_body
+    dofs = slice(idx.obj_dof, idx.obj_dof + 6)
+    # (rtol 1e-4: the dormant internal mass is split off differently; the stale values were 2x off)
+    assert np.isclose(edited.body_mass[ob], compiled.body_mass[ob], rtol=1e-4)
+    assert np.allclose(edited.body_invweight0[ob], compiled.body_invweight0[ob], rtol=1e-4)
+    assert np.allclose(edited.dof_invweight0[dofs], compiled.dof_invweight0[dofs], rtol=1e-4)
+    assert np.isclose(edited.body_subtreemass[0], compiled.body_subtreemass[0], rtol=1e-4)
+
+
+def test_replay_mass_candidate_equals_a_model_compiled_with_that_mass():
+    rec, _ = generate("contact", {}, 3, 1.0)
+    cfg = SceneConfig(object=rec.meta["object"])
+    rep = Replayer(cfg, rec)
+    idx = SceneIndex.of(rep.base)
+    nominal = float(rep.base.body_subtreemass[idx.obj_body])   # object + the tool's dormant internal mass
+    compiled = tool_model(SceneConfig(object=cfg.object, object_mass=2.0 * float(rep.base.body_mass[idx.obj_body])
+                                      + (nominal - float(rep.base.body_mass[idx.obj_body]))))
+    edited = rep.model_for(EngineParams(mass_scale=2.0))
+    _compare(edited, compiled, idx)
+    # and the nominal edit changes nothing derived
+    same = rep.model_for(EngineParams())
+    for name in DERIVED:
+        assert np.allclose(getattr(same, name), getattr(rep.base, name))
+
+
+def test_overlay_mass_scale_equals_a_model_compiled_with_that_mass():
+    base = build_model(SceneConfig(object="cylinder_train"))
+    idx = SceneIndex.of(base)
+    m = float(base.body_mass[idx.obj_body])
+    apply_overlay(base, {"object": {"mass_scale": 2.0}})
+    _compare(base, build_model(SceneConfig(object="cylinder_train", object_mass=2.0 * m)), idx)
