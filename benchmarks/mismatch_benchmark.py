@@ -41,6 +41,11 @@ CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.
 CONTACT_MORE = [{"sensor_delay": {"d": 0.03}}, {"saturation": {"L": 3e-5}}, {"sensor_hysteresis": {"h": 2e-6}},
                 {"drift": {"rate": 5e-7}}, {"object_mass": {"scale": 2.0}}, {"com_offset": {"c": [0.0, 0.0, 0.015]}},
                 {"internal_mass": {"m": 0.03, "f": 4.0}}]
+# "wide": the same grasp with 2.5x the command amplitude about it (the excitation the tool's
+# report asks for when the object barely moves), every candidate fitted: object-side effects
+# identified, not only abstained on.
+WIDE = [{"object_mass": {"scale": 2.0}}, {"com_offset": {"c": [0.0, 0.0, 0.015]}}, {}]
+WIDE_AMP = 0.3
 # Candidates on contact recordings: the joint-side friction/gain/backlash fits are left to the
 # free-motion cases (runtime). internal_mass was missing here although a contact case conceals it,
 # so the benchmark could not name it (added in session 3).
@@ -87,6 +92,7 @@ def cases(quick: bool):
             out.append(("single", "free", {name: ps[m]}, 200 + 10 * m + len(out)))
     out += [("pair", "free", p, 400 + i) for i, p in enumerate(PAIRS)]
     out += [("single", "contact", p, 800 + i) for i, p in enumerate(CONTACT_MORE)]
+    out += [("single" if p else "clean", "wide", p, 900 + i) for i, p in enumerate(WIDE)]
     return out
 
 
@@ -125,8 +131,9 @@ def main() -> int:
             rows.append({"kind": kind, "scenario": scen, "truth": list(eff), "skipped": True})
             continue
         dur, hdur = (12.0, 6.0) if scen == "free" else (8.0, 5.0)
-        tr, lab = generate(scen, eff, seed, dur, "excite", name=f"c{seed}_train")
-        ho, _ = generate(scen, eff, seed + 5000, hdur, "task", name=f"c{seed}_held")
+        truth_scen, amp = ("contact", WIDE_AMP) if scen == "wide" else (scen, None)
+        tr, lab = generate(truth_scen, eff, seed, dur, "excite", name=f"c{seed}_train", amp=amp)
+        ho, _ = generate(truth_scen, eff, seed + 5000, hdur, "task", name=f"c{seed}_held", amp=amp)
         write_labels(root / "labels" / f"c{seed}.json", lab)       # the tool never reads this folder
         p1 = tr.save(root / "recordings" / f"c{seed}_train.npz")
         p2 = ho.save(root / "recordings" / f"c{seed}_held.npz")

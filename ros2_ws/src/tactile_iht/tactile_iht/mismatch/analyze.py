@@ -358,7 +358,8 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             else:
                 keep.append(x)
         res.accepted = keep
-    res.unchecked = decide.weak_object_effects(rep) if has_obj else []
+    named = {e["effect"] for x in res.accepted for e in x["effects"]}
+    res.unchecked = [w for w in decide.weak_object_effects(rep) if w not in named] if has_obj else []
     if not res.accepted and any(u.get("outside_library") for u in res.unexplained):
         res.verdict = "unexplained"      # structured, and not by anything the library has
     elif res.ambiguous and not res.accepted:

@@ -25,7 +25,10 @@ INDEPENDENT = ("obj", "tac")          # streams a joint-sensor delay leaves unto
 DELAY_REL_MIN = 0.02                  # the independent streams must change by >= 2 % of their energy
 AMBIGUOUS_PAIRS = (("tilt", "object_mass"),)
 OBJECT_EFFECTS = ("object_mass", "com_offset", "internal_mass")
-STAND_INS = ("tilt", "contact_friction")
+# Whole-hand or contact effects that an untestable object effect can look like. torque_scale: a
+# heavier or off-centre object loads the fingers that hold it, which weaker PD gains mimic (the wide
+# contact benchmark case with a 15 mm COM offset named torque_scale, tactile residual 94 % left).
+STAND_INS = ("tilt", "contact_friction", "torque_scale")
 NOT_SEPARABLE = "not_separable"
 
 
