@@ -289,6 +289,8 @@ def evaluate(out: Path, a: argparse.Namespace, echo=print) -> dict | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tactile_iht.signals import stop_on_sigint
+    stop_on_sigint()
     a = build_parser().parse_args(argv)
     try:
         return run(a)

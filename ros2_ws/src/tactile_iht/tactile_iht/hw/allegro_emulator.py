@@ -235,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     import faulthandler
     import signal
     faulthandler.register(signal.SIGUSR1, all_threads=True)   # stacks on request (a stuck stop)
+    from ..signals import stop_on_sigint
+    stop_on_sigint()
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--interface", default="udp_multicast", choices=("udp_multicast", "socketcan", "virtual"))
     ap.add_argument("--channel", default="239.74.163.2")

@@ -25,6 +25,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..signals import stop_on_sigint
 from .faults import parse_fault
 from .reskin_serial import FORMATS, encode_binary, encode_text
 
@@ -221,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     emu = ReskinEmulator(a.chips, a.format, a.rate, scripted_source(a.chips, a.seed, steps=steps), a.link, a.seed)
     emu.schedule = [parse_fault(s, FAULTS, "stall@3:0.5") for s in a.fault]
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))   # clean up the link
+    stop_on_sigint()
     emu.start()
     print(f"reskin emulator: {a.format} {a.chips} chips at {a.rate} Hz on {emu.link} -> {emu.slave_name}", flush=True)
     try:

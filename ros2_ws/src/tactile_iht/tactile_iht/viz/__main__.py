@@ -16,6 +16,8 @@ from .server import start_server, stop_server
 
 
 def main(argv=None) -> int:
+    from ..signals import stop_on_sigint
+    stop_on_sigint()
     ap = argparse.ArgumentParser(prog="python -m tactile_iht.viz", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bag")
