@@ -329,6 +329,8 @@ def set_body_com(model: mujoco.MjModel, body: int, ipos) -> None:
     model.body_sameframe[body] = 0
     if hasattr(model, "body_simple"):
         model.body_simple[body] = 0
+    # what MuJoCo derived from the old COM at compile time (inverse weights: contact softness)
+    mujoco.mj_setConst(model, mujoco.MjData(model))
 
 
 def reset_data(model: mujoco.MjModel, data: mujoco.MjData, hand_q: np.ndarray | None = None,
