@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 
 from .. import constants as C
-from ..sim.scene import SceneConfig, SceneIndex, build_model, gravity_vector
+from ..sim.scene import SceneConfig, SceneIndex, build_model, gravity_vector, set_body_inertial
 from .model import State, backlash_offset, crosstalk_kernel
 
 VERSION = 1
@@ -190,18 +190,13 @@ def apply_overlay(model: mujoco.MjModel, ov: dict) -> None:
         model.opt.gravity[:] = eng["gravity"]
     if obj and idx.obj_body < 0:
         raise ValueError("overlay has object effects but the model has no object")
-    if "mass_scale" in obj:
-        model.body_mass[idx.obj_body] *= obj["mass_scale"]
-        model.body_inertia[idx.obj_body] *= obj["mass_scale"]
-    if "com_offset" in obj:
-        model.body_sameframe[idx.obj_body] = 0   # else MuJoCo ignores the body_ipos edit
-        model.body_simple[idx.obj_body] = 0
-        model.body_ipos[idx.obj_body] += np.asarray(obj["com_offset"])
+    if "mass_scale" in obj or "com_offset" in obj:
+        b, s = idx.obj_body, float(obj.get("mass_scale", 1.0))
+        set_body_inertial(model, b, mass=model.body_mass[b] * s, inertia=model.body_inertia[b] * s,
+                          ipos=model.body_ipos[b] + np.asarray(obj["com_offset"]) if "com_offset" in obj else None)
     if "pad_friction" in obj:
         model.geom_priority[idx.pad_geom] = 1
         model.geom_friction[idx.pad_geom, 0] = obj["pad_friction"]
-    if "mass_scale" in obj or "com_offset" in obj:
-        mujoco.mj_setConst(model, mujoco.MjData(model))   # inverse weights, subtree masses (replay.model_for)
 
 
 def build_overlay_model(cfg: SceneConfig, ov: dict) -> mujoco.MjModel:

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import constants as C
 from ..pd import apply_to_model
-from ..sim.scene import SceneConfig, SceneIndex, build_spec, gravity_vector, reset_data
+from ..sim.scene import SceneConfig, SceneIndex, build_spec, gravity_vector, reset_data, set_body_inertial
 from .recording import Recording
 
 V0 = 0.02            # rad/s: the tool's Coulomb regularisation velocity
@@ -73,18 +73,13 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
     if cfg.object != "none":
-        # COM candidates edit body_ipos: a body compiled as "sameframe" would ignore that
-        model.body_sameframe[idx.obj_body] = 0
-        model.body_simple[idx.obj_body] = 0
         j = model.joint("mm_internal_slide").id
         w = 2 * np.pi * DORMANT_HZ
         model.jnt_stiffness[j] = DORMANT_MASS * w ** 2
         model.dof_damping[model.jnt_dofadr[j]] = 2 * 0.7 * DORMANT_MASS * w
     if cfg.object != "none" and any(cfg.com_offset):
-        model.body_sameframe[idx.obj_body] = 0
-        model.body_simple[idx.obj_body] = 0
-        model.body_ipos[idx.obj_body] += np.asarray(cfg.com_offset, dtype=np.float64)
-        mujoco.mj_setConst(model, mujoco.MjData(model))
+        b = idx.obj_body
+        set_body_inertial(model, b, ipos=model.body_ipos[b] + np.asarray(cfg.com_offset, dtype=np.float64))
     return model
 
 
@@ -177,10 +172,6 @@ class Replayer:
         ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
         m.opt.gravity[:] = ry @ rx @ g
         if self.rec.has_object:
-            ob = self.idx.obj_body
-            m.body_mass[ob] = self.base.body_mass[ob] * p.mass_scale
-            m.body_inertia[ob] = self.base.body_inertia[ob] * p.mass_scale
-            m.body_ipos[ob] = self.base.body_ipos[ob] + np.asarray(p.com_offset)
             if p.pad_friction is not None:
                 m.geom_friction[self.idx.pad_geom, 0] = p.pad_friction
             mi = max(p.internal_mass, DORMANT_MASS)
@@ -189,11 +180,12 @@ class Replayer:
             f = p.internal_freq if p.internal_mass > 0 else DORMANT_HZ
             m.jnt_stiffness[self.internal_jnt] = mi * (2 * np.pi * f) ** 2
             m.dof_damping[m.jnt_dofadr[self.internal_jnt]] = 2 * (0.1 if p.internal_mass > 0 else 0.7) * mi * 2 * np.pi * f
-            # Masses, inertias and the COM feed constants MuJoCo derives at compile time (the bodies'
-            # and dofs' inverse weights that set contact softness, subtree masses): recompute them,
-            # or a heavier object is simulated with the nominal one's contacts (before this, doubling
-            # the mass left a held-out joint residual of 216x noise against 239x; now 2.6x).
-            mujoco.mj_setConst(m, self._const_data)
+            # last: it also recomputes the constants derived from the internal mass (without that, a
+            # doubled object mass left a held-out joint residual of 239x noise at its true value; 2.6x now)
+            ob = self.idx.obj_body
+            set_body_inertial(m, ob, mass=self.base.body_mass[ob] * p.mass_scale,
+                              inertia=self.base.body_inertia[ob] * p.mass_scale,
+                              ipos=self.base.body_ipos[ob] + np.asarray(p.com_offset), data=self._const_data)
         return m
 
     def perturbed_states(self, n: int, sigma_q: float = 5e-5, sigma_pos: float = 1e-4, seed: int = 0) -> np.ndarray:

@@ -146,7 +146,7 @@ def ljung_box_p(r: np.ndarray, lags: int = 20) -> float:
 def line_share(r_train: np.ndarray, x_train: np.ndarray, r_held: np.ndarray, x_held: np.ndarray) -> float:
     """Share of the held-out residual energy that one line per column, r ~ a + b x, fitted on the
     training residual, removes: 1 - sum((r_h - a - b x_h)^2) / sum(r_h^2) over all columns
-    (n, c arrays; a column's line is kept only where it helps on the training data).
+    (n, c arrays).
     0: no structure along x; 1: the residual is that line. Fitted on one set and scored on the
     other, so noise alone gives about 0."""
     rt, xt, rh, xh = (np.asarray(a, float) for a in (r_train, x_train, r_held, x_held))

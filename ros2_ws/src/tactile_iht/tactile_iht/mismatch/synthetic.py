@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import constants as C
 from ..sim.grasp import scripted_grasp
-from ..sim.scene import SceneConfig, SceneIndex, build_spec, reset_data
+from ..sim.scene import SceneConfig, SceneIndex, build_spec, reset_data, set_body_inertial
 from ..tactile.field_model import FieldModel
 from ..tactile.pointcloud import sample_object_cloud
 from ..tactile.skin import SkinConfig, SkinModel
@@ -111,11 +111,7 @@ def truth_model(scenario: str, effects: dict) -> tuple[mujoco.MjModel, SceneConf
     from ..pd import apply_to_model
     apply_to_model(model, cfg.gains, idx.act_hand)
     if any(cfg.com_offset):
-        # a body compiled as "sameframe" ignores body_ipos edits (and mj_setConst refuses it)
-        model.body_sameframe[idx.obj_body] = 0
-        model.body_simple[idx.obj_body] = 0
-        model.body_ipos[idx.obj_body] += np.asarray(cfg.com_offset)
-        mujoco.mj_setConst(model, mujoco.MjData(model))
+        set_body_inertial(model, idx.obj_body, ipos=model.body_ipos[idx.obj_body] + np.asarray(cfg.com_offset))
     extra["play_qpos"] = {i: int(model.jnt_qposadr[model.joint(n).id]) for i, n in extra["play_joints"].items()}
     return model, cfg, extra
 

@@ -317,20 +317,27 @@ def build_model(cfg: SceneConfig | None = None, edit_spec=None) -> mujoco.MjMode
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
     if cfg.object != "none" and any(cfg.com_offset):
-        set_body_com(model, idx.obj_body, model.body_ipos[idx.obj_body] + np.asarray(cfg.com_offset, dtype=np.float64))
+        set_body_inertial(model, idx.obj_body, ipos=model.body_ipos[idx.obj_body] + np.asarray(cfg.com_offset, dtype=np.float64))
     return model
 
 
-def set_body_com(model: mujoco.MjModel, body: int, ipos) -> None:
-    """Place a body's centre of mass at `ipos` (m, body frame) in a compiled model, in place (the
-    rotational inertia about the COM is kept). Clears the same-frame flags so MuJoCo stops assuming
-    that the COM is at the body origin. Randomizers keep the nominal ipos and pass nominal + offset."""
-    model.body_ipos[body] = np.asarray(ipos, dtype=np.float64)
-    model.body_sameframe[body] = 0
-    if hasattr(model, "body_simple"):
-        model.body_simple[body] = 0
-    # what MuJoCo derived from the old COM at compile time (inverse weights: contact softness)
-    mujoco.mj_setConst(model, mujoco.MjData(model))
+def set_body_inertial(model: mujoco.MjModel, body: int, *, mass: float | None = None, inertia=None, ipos=None,
+                      data: mujoco.MjData | None = None) -> None:
+    """Set a body's mass (kg), principal inertia (kg m^2) and/or centre of mass `ipos` (m, body
+    frame) in a compiled model, in place, and recompute what MuJoCo derived from them at compile time
+    (mj_setConst: the inverse weights that set contact softness, subtree masses); without that a
+    heavier object keeps the nominal one's contacts. A new ipos clears the same-frame flags, or
+    MuJoCo would keep assuming the COM at the body origin. `data`: scratch MjData to reuse."""
+    if mass is not None:
+        model.body_mass[body] = float(mass)
+    if inertia is not None:
+        model.body_inertia[body] = np.asarray(inertia, dtype=np.float64)
+    if ipos is not None:
+        model.body_ipos[body] = np.asarray(ipos, dtype=np.float64)
+        model.body_sameframe[body] = 0
+        if hasattr(model, "body_simple"):
+            model.body_simple[body] = 0
+    mujoco.mj_setConst(model, data if data is not None else mujoco.MjData(model))
 
 
 def reset_data(model: mujoco.MjModel, data: mujoco.MjData, hand_q: np.ndarray | None = None,

@@ -52,7 +52,7 @@ def import_warp():
     return wp, mjw
 
 
-def _model_fields(mjw) -> tuple[list[str], list[str]]:
+def _model_fields() -> tuple[list[str], list[str]]:
     """Warp Model array fields taken from the MjModel of the same name: (batchable, shared-only)."""
     from mujoco_warp._src import types, warp_util
     batchable, shared = [], []
@@ -71,8 +71,8 @@ def _differs(models: Sequence[mujoco.MjModel], name: str) -> bool:
 class WarpBatchSim(BatchSim):
     """BatchSim on MuJoCo Warp. `device` is a warp device ("cuda:0", "cpu"); None = warp's default."""
 
-    def __init__(self, models: Sequence[mujoco.MjModel], nthread: int = 1, seed: int = 0,
-                 device: str | None = None, nconmax: int = NCONMAX, njmax: int = NJMAX):
+    def __init__(self, models: Sequence[mujoco.MjModel], seed: int = 0, device: str | None = None,
+                 nconmax: int = NCONMAX, njmax: int = NJMAX):
         wp, mjw = import_warp()
         super().__init__(models, nthread=1, seed=seed)   # host arrays and copies; no thread pool
         self.wp, self.mjw = wp, mjw
@@ -80,7 +80,7 @@ class WarpBatchSim(BatchSim):
         self.nconmax, self.njmax = int(nconmax), int(njmax)
         O = mjw.OverflowType
         self._fatal = int(O.NEFC | O.NJMAX_NNZ | O.BROADPHASE | O.NARROWPHASE | O.CCD)
-        batchable, shared = _model_fields(mjw)
+        batchable, shared = _model_fields()
         sleeping = any(m.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP for m in self.models)
         for name in shared:
             if (sleeping or name not in SLEEP_ONLY) and _differs(self.models, name):
