@@ -82,5 +82,15 @@ def test_temperature_drift():
 def test_bad_config():
     with pytest.raises(ValueError, match="gain_t"):
         FieldModelConfig(gain_t=[1.0, -1.0, 1.0])
-    with pytest.raises(ValueError, match=r"\(16, 3\)"):
+    with pytest.raises(ValueError, match=r"16, 3\), got \(3,\)"):
         FieldModel().sample(np.zeros(3))
+
+
+def test_signal_field_of_many_samples_is_each_sample_s():
+    """A leading sample axis (the mismatch tool's whole-recording field) gives what the samples give
+    one at a time."""
+    fm = FieldModel(seed=0)
+    S = np.random.default_rng(3).normal(size=(7, 16, 3))
+    np.testing.assert_array_equal(fm.signal_field(S), np.stack([fm.signal_field(s) for s in S]))
+    with pytest.raises(ValueError, match=r"got \(7, 15, 3\)"):
+        fm.signal_field(S[:, :15])

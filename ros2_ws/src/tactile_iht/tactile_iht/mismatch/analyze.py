@@ -2,7 +2,9 @@
 BIC and interval gates, confusable pairs fitted jointly), and what stays unexplained."""
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,7 +91,7 @@ def _x0(prob: Problem, e: Effect) -> np.ndarray | None:
         lags, w = [], []
         base = State()
         for c in prob.train:
-            p = c.predict(c.rep.run([base.engine])[0], base)["q"]
+            p = c.predict(prob.simulate([c], [base])[0][0], base)["q"]
             for j in range(16):
                 y = c.rec.q[:, j]
                 if np.std(p[:, j]) > 0.02 and np.all(np.isfinite(y)):
@@ -102,7 +104,7 @@ def _x0(prob: Problem, e: Effect) -> np.ndarray | None:
     if e.name == "internal_mass":
         c = prob.train[0]
         base = State()
-        r = c.residual(c.predict(c.rep.run([base.engine])[0], base))["obj"]
+        r = c.residual(c.predict(prob.simulate([c], [base])[0][0], base))["obj"]
         f, _ = psd_peak(np.linalg.norm(r[:, :3], axis=1), C.MOCAP_HZ, fmin=1.0)
         return np.array([0.02, float(np.clip(f, 1.0, 15.0))])
     return None
@@ -115,7 +117,7 @@ def locate(prob: Problem, st: State, label: str) -> dict:
     per = {}
     reg = {"moving_pos": [], "moving_neg": [], "still": [], "after_reversal": [], "contact": [], "no_contact": []}
     for c, s in zip(chans, sims):
-        b = prob.blocks(c, s[0], st, {})
+        b = prob.blocks(c, s[0], st)
         names = {"q": list(C.JOINT_NAMES), "obj": ["obj_x", "obj_y", "obj_z", "obj_rx", "obj_ry", "obj_rz"],
                  "tac": [f"taxel_{k}.{a}" for k in range(16) for a in ("bx", "by", "bz")]}
         for g, blk in b.items():
@@ -155,7 +157,7 @@ def group_rms(prob: Problem, st: State, chans) -> dict[str, float]:
     sims = prob.simulate(chans, [st])
     acc: dict[str, list] = {}
     for c, s in zip(chans, sims):
-        for g, blk in prob.blocks(c, s[0], st, {}).items():
+        for g, blk in prob.blocks(c, s[0], st).items():
             acc.setdefault(g, []).append(blk.ravel())
     return {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
 
@@ -166,7 +168,7 @@ def joint_line_share(prob: Problem, st: State) -> float:
     parts = {}
     for name, chans in (("train", prob.train), ("held", prob.held)):
         sims = prob.simulate(chans, [st])
-        r = [prob.blocks(c, s[0], st, {})["q"] for c, s in zip(chans, sims)]
+        r = [prob.blocks(c, s[0], st)["q"] for c, s in zip(chans, sims)]
         parts[name] = (np.concatenate(r), np.concatenate([c.rec.q for c in chans]))
     return line_share(*parts["train"], *parts["held"])
 
@@ -189,8 +191,32 @@ def chaos_floor(prob: Problem, st: State, n: int = 3) -> dict[str, float]:
     return out
 
 
+def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
+    """One candidate fitted alone on top of `state`: its summary, with the fitted state."""
+    t0 = time.time()
+    if e.per_joint and e.kind == "engine":
+        # screen with one value shared by all joints; fit per joint only if that is promising
+        et = tied(e)
+        ft = fit(prob, [et], state)
+        s = _summary(ft, [et])
+        if s["dbic"] < 0 or s["held_gain"] >= 0.02:   # lenient: the tied value may fit half the joints
+            f = fit(prob, [e], state, np.full(16, ft.theta[0]))
+            s = _summary(f, [e])
+        else:
+            f = ft
+            s["screened_out"] = True
+    else:
+        f = fit(prob, [e], state, _x0(prob, e))
+        s = _summary(f, [e])
+    s["runtime_s"], s["state"] = time.time() - t0, f.state
+    return s
+
+
 def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], progress=print,
-            only: list[str] | None = None) -> Analysis:
+            only: list[str] | None = None, workers: int | None = None) -> Analysis:
+    """workers: candidate fits run at once (default: one per two cores, at least 2; each rollout
+    batch also uses two threads)."""
+    workers = workers or max(2, (os.cpu_count() or 2) // 2)
     t_start = time.time()
     res = Analysis()
     for r in train + held:
@@ -231,27 +257,17 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
         if not pool:
             break
         round_s = {}
-        for e in pool:
-            t0 = time.time()
-            if e.per_joint and e.kind == "engine":
-                # screen with one value shared by all joints; fit per joint only if that is promising
-                et = tied(e)
-                ft = fit(prob, [et], state)
-                s = _summary(ft, [et])
-                if s["dbic"] < 0 or s["held_gain"] >= 0.02:   # lenient: the tied value may fit half the joints
-                    f = fit(prob, [e], state, np.full(16, ft.theta[0]))
-                    s = _summary(f, [e])
-                else:
-                    f = ft
-                    s["screened_out"] = True
-            else:
-                f = fit(prob, [e], state, _x0(prob, e))
-                s = _summary(f, [e])
-            s["round"], s["runtime_s"] = rnd + 1, time.time() - t0
-            s["state"] = f.state
-            round_s[e.name] = s
-            progress(f"[mismatch] round {rnd + 1}: {e.name:18s} dBIC {s['dbic']:12.1f}  held-out gain "
-                     f"{100 * s['held_gain']:6.1f} %  CI excl. null {s['effects'][0]['ci_excludes_null']}  ({s['runtime_s']:.1f} s)")
+        # the candidates are independent fits on the same state: run them in threads (the rollouts
+        # release the GIL), the costly per-joint engine effects first; reported in library order
+        order = sorted(pool, key=lambda e: (not (e.per_joint and e.kind == "engine"), e.kind != "engine"))
+        with ThreadPoolExecutor(max_workers=max(1, min(workers, len(pool)))) as ex:
+            futs = {e.name: ex.submit(_fit_candidate, prob, e, state) for e in order}
+            for e in pool:
+                s = futs[e.name].result()
+                s["round"] = rnd + 1
+                round_s[e.name] = s
+                progress(f"[mismatch] round {rnd + 1}: {e.name:18s} dBIC {s['dbic']:12.1f}  held-out gain "
+                         f"{100 * s['held_gain']:6.1f} %  CI excl. null {s['effects'][0]['ci_excludes_null']}  ({s['runtime_s']:.1f} s)")
         summaries.update(round_s)
         if rnd == 0:
             res.candidates = [{k: v for k, v in s.items() if k != "state"} for s in round_s.values()]

@@ -3,6 +3,8 @@ noise-normalised residual of every training recording, with covariance-based int
 autocorrelation-corrected BIC, and the held-out residual."""
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -12,6 +14,7 @@ from .model import FLOORS, Channel, State, noise_floor
 from .signatures import n_eff
 
 GROUPS = ("q", "obj", "tac")
+ROLLOUT_CACHE = 24   # rollouts kept (about 2 MB each for 8 s of contact)
 
 
 def key_of(obj) -> bytes:
@@ -24,45 +27,64 @@ def key_of(obj) -> bytes:
 
 class Problem:
     """Training and held-out recordings of one scene, with per-channel noise scales from the
-    baseline replay (the tool's estimate, never the generator's)."""
+    baseline replay (the tool's estimate, never the generator's). Rollouts are kept in a small
+    recent-use cache keyed by the engine parameters: the no-effect replay every candidate starts
+    from, a trial point whose Jacobian is needed next, the fitted state scored again."""
 
     def __init__(self, train: list[Channel], held: list[Channel]):
         self.train, self.held = train, held
         self.evals = 0
-        self._held_cache: dict[str, float] = {}
+        self._held_cache: dict[bytes, dict] = {}
+        self._sims: OrderedDict[tuple[int, bytes], object] = OrderedDict()
+        self._lock = threading.Lock()   # fits of several candidates run in threads (analyze)
         base = State()
         res = [c.residual(c.predict(s[0], base)) for c, s in zip(train, self.simulate(train, [base]))]
         self.sigma = {g: noise_floor(np.concatenate([r[g] for r in res]), FLOORS[g]) for g in res[0]}
 
     def simulate(self, chans: list[Channel], states: list[State]):
-        """Per channel: list of SimOut (states sharing engine params are rolled out once)."""
+        """Per channel: one SimOut per state. Each distinct set of engine parameters not in the cache
+        is rolled out once, all of them in one batch (mujoco.rollout's threads). Thread-safe: two
+        threads asking for the same parameters at once may both roll them out (same result)."""
         out = []
         for c in chans:
-            keys, uniq = [], []
-            for st in states:
-                k = key_of(st.engine)
-                if k not in keys:
-                    keys.append(k)
-                    uniq.append(st.engine)
-            sims = c.rep.run(uniq)
-            self.evals += len(uniq)
-            out.append([sims[keys.index(key_of(st.engine))] for st in states])
+            keys = [key_of(st.engine) for st in states]
+            with self._lock:
+                have = {k: self._sims[(id(c), k)] for k in keys if (id(c), k) in self._sims}
+            todo: dict[bytes, object] = {}
+            for k, st in zip(keys, states):
+                if k not in have:
+                    todo.setdefault(k, st.engine)
+            if todo:
+                have.update(zip(todo, c.rep.run(list(todo.values()))))
+            with self._lock:
+                self.evals += len(todo)
+                for k in keys:
+                    self._sims[(id(c), k)] = have[k]
+                    self._sims.move_to_end((id(c), k))
+                while len(self._sims) > ROLLOUT_CACHE:
+                    self._sims.popitem(last=False)
+            out.append([have[k] for k in keys])
         return out
 
-    def blocks(self, c: Channel, sim, st: State, cache=None) -> dict[str, np.ndarray]:
-        r = c.residual(c.predict(sim, st, cache))
+    def blocks(self, c: Channel, sim, st: State) -> dict[str, np.ndarray]:
+        r = c.residual(c.predict(sim, st))
         return {g: r[g] / self.sigma[g] for g in GROUPS if g in r}
 
-    def vector(self, chans, sims, st: State, cache=None) -> tuple[np.ndarray, list]:
+    def vector(self, chans, sims, st: State) -> tuple[np.ndarray, list]:
         parts, layout, off = [], [], 0
         for c, s in zip(chans, sims):
-            b = self.blocks(c, s, st, cache)
+            b = self.blocks(c, s, st)
             for g in GROUPS:
                 if g in b:
                     layout.append((g, off, b[g].shape))
                     parts.append(b[g].ravel())
                     off += b[g].size
         return np.concatenate(parts), layout
+
+
+def _neff(r: np.ndarray, layout) -> float:
+    """Autocorrelation-corrected sample count of a stacked residual, per block (signatures.n_eff)."""
+    return sum(n_eff(r[off:off + int(np.prod(shape))].reshape(shape)) for _, off, shape in layout)
 
 
 def _mask(layout, cols: list[int]) -> np.ndarray:
@@ -98,10 +120,12 @@ class FitResult:
 
 def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None = None,
         max_iter: int = 5) -> FitResult:
+    """Levenberg-Marquardt (Marquardt scaling) from x0 (default: the no-effect values) on top of
+    `base`. A trial step is rolled out alone; the finite-difference Jacobian is computed only at an
+    accepted one (its rollout is cached, so only the perturbations are rolled out)."""
     lo, hi, step, null = (np.concatenate(a) for a in zip(*[bounds(e) for e in effects]))
     k = len(lo)
-    theta = np.clip(np.concatenate([bounds(e)[3] for e in effects]) if x0 is None else np.asarray(x0, float), lo, hi)
-    engine = any(e.kind == "engine" for e in effects)
+    theta = np.clip(null if x0 is None else np.asarray(x0, float), lo, hi)
     offs = np.cumsum([0] + [e.k for e in effects])
 
     def state_of(th):
@@ -124,35 +148,27 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
                 plan.append(([a + i], [(a + i, None)]))
 
     def evaluate(th, with_jac):
-        h = np.where(th + step <= hi, step, -step)
+        """Residual at th, and the Jacobian there if with_jac (one rollout batch)."""
         states = [state_of(th)]
+        h = np.where(th + step <= hi, step, -step)
         if with_jac:
             for idx, _ in plan:
                 t2 = th.copy()
                 t2[idx] += h[idx]
                 states.append(state_of(t2))
-        if engine:
-            sims = prob.simulate(prob.train, states)
-        else:
-            sims = getattr(prob, "_base_sims", None)
-            if sims is None or prob._base_key != key_of(base.engine):
-                sims0 = prob.simulate(prob.train, [base])
-                prob._base_sims, prob._base_key = sims0, key_of(base.engine)
-                prob._cache = {}
-            sims = [[s[0]] * len(states) for s in prob._base_sims]
-        cache = getattr(prob, "_cache", {}) if not engine else {}
-        r, layout = prob.vector(prob.train, [s[0] for s in sims], states[0], cache)
+        sims = prob.simulate(prob.train, states)
+        r, layout = prob.vector(prob.train, [s[0] for s in sims], states[0])
         J = None
         if with_jac:
             J = np.zeros((len(r), k))
             for p, (idx, cols) in enumerate(plan):
-                r2, _ = prob.vector(prob.train, [s[p + 1] for s in sims], states[p + 1], cache)
+                r2, _ = prob.vector(prob.train, [s[p + 1] for s in sims], states[p + 1])
                 d = r2 - r
                 for j, c in cols:
                     J[:, j] = (d if c is None else d * _mask(layout, c)) / h[j]
         return r, J, layout
 
-    r0, _, layout = evaluate(np.concatenate([bounds(e)[3] for e in effects]), False) if x0 is not None else (None, None, None)
+    r0 = evaluate(null, False)[0] if x0 is not None else None
     r, J, layout = evaluate(theta, True)
     if r0 is None:
         r0 = r
@@ -170,23 +186,21 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
             except np.linalg.LinAlgError:
                 delta = -np.linalg.lstsq(A + lam * D, gvec, rcond=None)[0]
             t_new = np.clip(theta + delta, lo, hi)
-            r_new, J_new, _ = evaluate(t_new, True)
+            r_new = evaluate(t_new, False)[0]
             new = float(r_new @ r_new)
             if new < cur:
                 rel = (cur - new) / max(cur, 1e-300)
-                theta, r, J, cur = t_new, r_new, J_new, new
+                theta, r, cur = t_new, r_new, new
+                J = evaluate(theta, True)[1]
                 lam = max(lam / 3, 1e-7)
                 improved = True
                 break
             lam *= 5
         if not improved or rel < 1e-4:
             break
+    neff = _neff(r, layout)
     n = len(r)
     st = state_of(theta)
-    # autocorrelation-corrected sample count, per block
-    neff = 0.0
-    for g, off, shape in layout:
-        neff += n_eff(r[off:off + int(np.prod(shape))].reshape(shape))
     neff = max(neff, k + 2.0)
     s2 = cur / max(n - k, 1)
     A = J.T @ J
@@ -212,7 +226,7 @@ def held_groups(prob: Problem, st: State) -> dict[str, float]:
     if key in prob._held_cache:
         return prob._held_cache[key]
     sims = prob.simulate(prob.held, [st])
-    r, layout = prob.vector(prob.held, [s[0] for s in sims], st, {})
+    r, layout = prob.vector(prob.held, [s[0] for s in sims], st)
     out = {"_all": float(r @ r)}
     for g, off, shape in layout:
         seg = r[off:off + int(np.prod(shape))]

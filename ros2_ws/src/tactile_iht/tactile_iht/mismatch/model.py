@@ -70,7 +70,7 @@ def play(x: np.ndarray, h: float) -> np.ndarray:
 
 
 class Channel:
-    """One recording's replay and prediction, with the ideal tactile field cached per rollout."""
+    """One recording's replay and prediction (the ideal tactile field is kept on each rollout)."""
 
     def __init__(self, rep: Replayer):
         self.rep = rep
@@ -90,10 +90,9 @@ class Channel:
         S = self.skin.continuous(sim.obj_pos[k], rots, np.tile(self.rep.pad_pos, (n, 1)),
                                  np.tile(self.rep.pad_rot, (n, 1, 1)), sim.obj_linvel[k],
                                  np.einsum("nij,nj->ni", rots, sim.obj_angvel_body[k]), env_ids=np.zeros(n, np.int64))
-        g = self.fm.gain
-        return np.stack([self.fm.signal_field(s.astype(np.float64)) for s in S]) if g is not None else S
+        return self.fm.signal_field(S) if self.fm.gain is not None else S
 
-    def predict(self, sim: SimOut, st: State, cache: dict | None = None) -> dict[str, np.ndarray]:
+    def predict(self, sim: SimOut, st: State) -> dict[str, np.ndarray]:
         rec, sen, rep = self.rec, st.sensor, self.rep
         out = {}
         t = rec.t_js - sen.sensor_delay
@@ -109,13 +108,9 @@ class Channel:
             k = np.clip(np.searchsorted(sim.t, rec.t_pose), 0, len(sim.t) - 1)
             out["obj_quat"] = sim.obj_quat[k]
         if rec.has_tactile:
-            key = id(sim)
-            if cache is not None and key in cache:
-                f = cache[key]
-            else:
-                f = self.ideal_field(sim)
-                if cache is not None:
-                    cache[key] = f
+            if sim.field is None:       # the rollout's ideal field, computed once (a rollout is one recording's)
+                sim.field = self.ideal_field(sim)
+            f = sim.field
             f = f.reshape(len(f), -1) if f.ndim == 3 else f
             if sen.crosstalk:
                 K = crosstalk_kernel()

@@ -136,7 +136,7 @@ def validate(rec: Recording, min_duration: float = MIN_DURATION_S) -> list[str]:
         raise RecordingError(f"{rec.name}: joint commands contain non-finite values")
     dur = rec.duration
     if dur < min_duration:
-        raise RecordingError(f"{rec.name}: recording too short: {dur:.1f} s of joint states; need >= {min_duration:g} s "
+        raise RecordingError(f"{rec.name}: recording too short: {dur:.2f} s of joint states; need >= {min_duration:g} s "
                              "(record >= 20 s of excitation: multisine/chirp per joint with reversals and holds)")
     lo, hi = rec.t_js[0], rec.t_js[-1]
     if rec.t_cmd[0] > lo + 0.5 or rec.t_cmd[-1] < hi - 1.0:

@@ -13,6 +13,7 @@ delay with linear blending between whole physics steps.
 from __future__ import annotations
 
 import copy
+import threading
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -84,7 +85,8 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
 
 
 class Replayer:
-    """Replays one recording. `run([EngineParams, ...])` -> list of SimOut on the physics grid."""
+    """Replays one recording. `run([EngineParams, ...])` -> list of SimOut on the physics grid
+    (nthread rollout threads per call; callable from several threads at once)."""
 
     def __init__(self, cfg: SceneConfig, rec: Recording, nthread: int = 2):
         self.cfg, self.rec = cfg, rec
@@ -92,7 +94,8 @@ class Replayer:
             raise ValueError(f"{rec.name} has an object pose stream but the scene config has object 'none'")
         self.base = tool_model(cfg)
         m = self.base
-        self._const_data = mujoco.MjData(m)   # scratch for mj_setConst in model_for
+        self.nthread = max(1, nthread)
+        self._tls = threading.local()          # per calling thread: rollout datas, mj_setConst scratch
         self.idx = SceneIndex.of(m)
         self.fric = np.array([m.actuator(f"mm_fric_{i}").id for i in range(16)])
         self.visc = np.array([m.actuator(f"mm_visc_{i}").id for i in range(16)])
@@ -101,8 +104,7 @@ class Replayer:
         self.t0 = float(rec.t_js[0])
         self.nstep = int(np.ceil(rec.duration / self.dt)) + 2
         self.t_grid = self.t0 + self.dt * np.arange(1, self.nstep + 1)
-        self.datas = [mujoco.MjData(m) for _ in range(max(1, nthread))]
-        d = self.datas[0]
+        d = mujoco.MjData(m)
         # initial state: the median of the first 50 ms if the hand is at rest there (denoises the
         # encoder and mocap readings), else the first sample
         first = rec.t_js <= self.t0 + 0.05
@@ -134,6 +136,15 @@ class Replayer:
         self.internal_jnt = m.joint("mm_internal_slide").id if rec.has_object else -1
 
     # ------------------------------------------------------------------------------------------
+    def _scratch(self) -> tuple[list[mujoco.MjData], mujoco.MjData]:
+        """This thread's rollout datas and mj_setConst scratch (run() may be called from several
+        threads at once: an MjData is used by one thread at a time)."""
+        t = self._tls
+        if not hasattr(t, "datas"):
+            t.datas = [mujoco.MjData(self.base) for _ in range(self.nthread)]
+            t.const = mujoco.MjData(self.base)
+        return t.datas, t.const
+
     def held_command(self, t: np.ndarray) -> np.ndarray:
         """Zero-order hold of the recorded targets at times t. (n, 16). Before the first recorded
         command the first command is assumed (the hand was holding it: a recording starts at rest)."""
@@ -185,7 +196,7 @@ class Replayer:
             ob = self.idx.obj_body
             set_body_inertial(m, ob, mass=self.base.body_mass[ob] * p.mass_scale,
                               inertia=self.base.body_inertia[ob] * p.mass_scale,
-                              ipos=self.base.body_ipos[ob] + np.asarray(p.com_offset), data=self._const_data)
+                              ipos=self.base.body_ipos[ob] + np.asarray(p.com_offset), data=self._scratch()[1])
         return m
 
     def perturbed_states(self, n: int, sigma_q: float = 5e-5, sigma_pos: float = 1e-4, seed: int = 0) -> np.ndarray:
@@ -206,7 +217,7 @@ class Replayer:
         ctrls = {d: self.control(d) for d in delays}
         control = np.stack([ctrls[round(p.act_delay, 9)] for p in params])
         init = self.state0[None] if state0 is None else state0
-        state, _ = mujoco.rollout.rollout(models, self.datas, init, control, initial_warmstart=self.warmstart[None])
+        state, _ = mujoco.rollout.rollout(models, self._scratch()[0], init, control, initial_warmstart=self.warmstart[None])
         nq, nv = self.base.nq, self.base.nv
         out = []
         for i in range(len(params)):
@@ -235,6 +246,7 @@ class SimOut:
     qpos: np.ndarray | None = None       # (n, nq) full state, for inverse dynamics
     qvel: np.ndarray | None = None
     model: mujoco.MjModel | None = None
+    field: np.ndarray | None = None      # the ideal tactile field of this rollout (model.Channel fills it)
     _link_tau: np.ndarray | None = None
 
     def link_torque(self, hand_dofs: np.ndarray) -> np.ndarray:

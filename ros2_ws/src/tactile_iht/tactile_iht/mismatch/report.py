@@ -44,8 +44,8 @@ def _plots(a: Analysis, out: Path) -> list[str]:
         from .model import State
         c = prob.held[0] if prob.held else prob.train[0]
         s0, s1 = prob.simulate([c], [State(), a.state])[0]
-        r0 = prob.blocks(c, s0, State(), {})["q"]
-        r1 = prob.blocks(c, s1, a.state, {})["q"]
+        r0 = prob.blocks(c, s0, State())["q"]
+        r1 = prob.blocks(c, s1, a.state)["q"]
         j = int(np.argmax(np.mean(r0 ** 2, 0)))
         t = c.rec.t_js - c.rec.t_js[0]
         fig, ax = plt.subplots(figsize=(12, 3.5))

@@ -269,7 +269,7 @@ def generate(scenario: str, effects: dict, seed: int, duration: float = 20.0, ki
         S = skin.continuous(P[kt], rots, np.tile(pad_pos, (n_t, 1)), np.tile(pad_rot, (n_t, 1, 1)), V[kt, :3],
                             np.einsum("nij,nj->ni", rots, V[kt, 3:]), env_ids=np.zeros(n_t, np.int64))
         fm = FieldModel(seed=seed)
-        clean = np.stack([fm.signal_field(s.astype(np.float64)) for s in S])
+        clean = fm.signal_field(S)
         fld = _sensor_effects(clean, tt, effects)
         fld = fld + np.asarray(fm.cfg.noise_t) * rng.standard_normal(fld.shape)
         rec.t_tac, rec.field = tt, fld

@@ -99,10 +99,11 @@ class FieldModel:
         self.temperature = c.temperature_c + c.temperature_spread_c * self.rng.standard_normal(n)
 
     def signal_field(self, signals: np.ndarray) -> np.ndarray:
-        """The contact part of the field: S (n, 3) pad frame -> (n, 3) tesla, magnetometer axes."""
+        """The contact part of the field: S (..., n, 3) pad frame -> (..., n, 3) tesla, magnetometer
+        axes (a leading axis: many samples at once)."""
         s = np.asarray(signals, dtype=np.float64)
-        if s.shape != (self.cfg.num_taxels, 3):
-            raise ValueError(f"skin signals must have shape ({self.cfg.num_taxels}, 3), got {s.shape}")
+        if s.shape[-2:] != (self.cfg.num_taxels, 3):
+            raise ValueError(f"skin signals must have shape (..., {self.cfg.num_taxels}, 3), got {s.shape}")
         return pad_to_mag(s * self.gain, self._perm, self._sign)
 
     def sample(self, signals: np.ndarray, with_baseline: bool = False,
