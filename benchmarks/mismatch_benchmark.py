@@ -40,7 +40,10 @@ OOL = [{"joint_stiffness": {"k": 0.05}}, {"cogging": {"a": 0.02, "n": 24}}]
 CONTACT_SINGLE = [{"actuation_delay": {"d": 0.03}}, {"taxel_crosstalk": {"c": 0.3}}, {"contact_friction": {"mu": 0.3}}]
 CONTACT_MORE = [{"sensor_delay": {"d": 0.03}}, {"saturation": {"L": 3e-5}}, {"sensor_hysteresis": {"h": 2e-6}},
                 {"drift": {"rate": 5e-7}}, {"object_mass": {"scale": 2.0}}, {"com_offset": {"c": [0.0, 0.0, 0.015]}},
-                {"internal_mass": {"m": 0.03, "f": 4.0}}]
+                {"internal_mass": {"m": 0.03, "f": 4.0}},
+                # COM across the cylinder (x, y: the gravity torque on the grasp changes with it); the one
+                # above is along its axis (z), which this grasp hardly feels (session 4)
+                {"com_offset": {"c": [0.008, 0.0, 0.0]}}, {"com_offset": {"c": [0.0, 0.008, 0.0]}}]
 # "wide": the same grasp with 2.5x the command amplitude about it (the excitation the tool's
 # report asks for when the object barely moves), every candidate fitted: object-side effects
 # identified, not only abstained on.

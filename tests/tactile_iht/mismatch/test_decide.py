@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tactile_iht.mismatch import decide
+from tactile_iht.mismatch.library import CONFUSABLE
 from tactile_iht.mismatch.recording import WEAK, Recording, excitation_report, object_motion
 
 
@@ -46,6 +47,10 @@ def test_pair_choice():
     # ... but not when the partner does not stand alone
     assert pc("tilt", "object_mass", False, False, other_passes=False) == "tilt"
     assert pc("tilt", "object_mass", False, True, other_passes=False) == "ambiguous"
+    # object mass / internal mass: a sprung mass the motion does not excite is extra object mass
+    assert pc("object_mass", "internal_mass", False, False) == "ambiguous"
+    assert pc("object_mass", "internal_mass", True, False) == "object_mass"
+    assert ("object_mass", "internal_mass") in CONFUSABLE
     # other pairs keep the better-BIC winner as before
     assert pc("coulomb", "backlash", False, False) == "coulomb"
     assert pc("coulomb", "backlash", False, True, other_passes=False) == "coulomb"

@@ -43,3 +43,18 @@ def test_overlay_mass_scale_equals_a_model_compiled_with_that_mass():
     m = float(base.body_mass[idx.obj_body])
     apply_overlay(base, {"object": {"mass_scale": 2.0}})
     _compare(base, build_model(SceneConfig(object="cylinder_train", object_mass=2.0 * m)), idx)
+
+
+def test_mean_quat_averages_noisy_orientations():
+    """The initial object orientation is the average of the first 50 ms of mocap (one sample has
+    0.1 deg of noise): rotations about a known one by +-a average to it, sign flips included."""
+    from scipy.spatial.transform import Rotation
+    from tactile_iht.mismatch.replay import mean_quat
+    base = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])
+    rots = [base * Rotation.from_rotvec(v) for v in ([0.01, 0, 0], [-0.01, 0, 0], [0, 0.02, 0], [0, -0.02, 0])]
+    q = np.array([r.as_quat()[[3, 0, 1, 2]] for r in rots])
+    q[1] *= -1                                   # the same orientation, other sign
+    m = mean_quat(q)
+    want = base.as_quat()[[3, 0, 1, 2]]
+    assert min(np.abs(m - want).max(), np.abs(m + want).max()) < 1e-6
+    assert abs(np.linalg.norm(m) - 1) < 1e-12 and m[0] >= 0

@@ -7,7 +7,9 @@ import pytest
 from tactile_iht import constants as C
 from tactile_iht.sim.grasp import scripted_grasp
 from tactile_iht.sim.objects import OBJECTS
-from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model, gravity_vector, reset_data
+from tactile_iht.pd import apply_to_model
+from tactile_iht.sim.scene import (SceneConfig, SceneIndex, build_model, build_spec, gravity_vector,
+                                    offset_com_in_spec, reset_data, set_body_inertial)
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +99,68 @@ def test_mass_and_com_overrides():
     assert m0.body_mass[idx.obj_body] == pytest.approx(0.3)
     m1 = build_model(SceneConfig(object="cylinder_train", object_mass=0.3, com_offset=(0.01, 0, 0)))
     np.testing.assert_allclose(m1.body_ipos[idx.obj_body] - m0.body_ipos[idx.obj_body], [0.01, 0, 0], atol=1e-12)
+
+
+def _grasp_run(m):
+    d = mujoco.MjData(m)
+    g = scripted_grasp(m, d, np.random.default_rng(2), close_s=0.5, settle_s=0.2)
+    d.ctrl[SceneIndex.of(m).act_hand] = g.target + 0.1
+    mujoco.mj_step(m, d, 90)
+    return d.qpos.copy()
+
+
+def _explicit(spec, nominal, offset):
+    """The object's inertial written in the spec by hand: the independent expectation."""
+    ob = SceneIndex.of(nominal).obj_body
+    b = spec.body("object")
+    b.explicitinertial = True
+    b.mass, b.ipos = float(nominal.body_mass[ob]), nominal.body_ipos[ob] + np.asarray(offset)
+    b.inertia, b.iquat = nominal.body_inertia[ob], nominal.body_iquat[ob]
+    m = spec.compile()
+    apply_to_model(m, SceneConfig().gains, SceneIndex.of(m).act_hand)
+    return m
+
+
+def test_com_offset_steps_as_a_model_compiled_with_that_inertial():
+    """SceneConfig.com_offset gives the dynamics of a model whose inertial was written before
+    compiling. It was once an edit of the compiled model, which left the free object "simple" (its
+    mass-matrix block diagonal): the COM moved in the kinematics but not in the mass matrix, so the
+    grasp below ended 1e-3 rad away; the mismatch tool's model (non-simple object) disagreed with it."""
+    off = (0.008, 0.004, 0.0)
+    cfg = SceneConfig(object="cylinder_train")
+    nominal = build_model(cfg)
+    moved = build_model(SceneConfig(object="cylinder_train", com_offset=off))
+    want = _explicit(build_spec(cfg), nominal, off)
+    np.testing.assert_allclose(_grasp_run(moved), _grasp_run(want), atol=1e-9)
+    assert np.abs(_grasp_run(moved) - _grasp_run(nominal)).max() > 1e-4   # the offset matters
+
+
+def test_com_of_a_simple_body_is_not_moved_after_compiling():
+    """The edit that cannot be right is refused by name; on a body with a child (not simple, as the
+    mismatch tool's object) the edit after compiling equals the compile-time offset."""
+    cfg = SceneConfig(object="cylinder_train")
+    m = build_model(cfg)
+    ob = SceneIndex.of(m).obj_body
+    with pytest.raises(ValueError, match="'object' was compiled as a simple body"):
+        set_body_inertial(m, ob, ipos=m.body_ipos[ob] + [0.01, 0, 0])
+    set_body_inertial(m, ob, mass=2 * m.body_mass[ob])   # mass alone is fine on a simple body
+
+    def with_child():
+        spec = build_spec(cfg)
+        c = spec.body("object").add_body(name="child")
+        c.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.002, 0, 0], mass=1e-6, contype=0, conaffinity=0)
+        return spec
+
+    off = (0.0, 0.006, 0.003)
+    spec = with_child()
+    edited = spec.compile()
+    apply_to_model(edited, cfg.gains, SceneIndex.of(edited).act_hand)
+    set_body_inertial(edited, ob, ipos=edited.body_ipos[ob] + np.asarray(off))
+    spec2 = with_child()
+    offset_com_in_spec(spec2, off)
+    compiled = spec2.compile()
+    apply_to_model(compiled, cfg.gains, SceneIndex.of(compiled).act_hand)
+    np.testing.assert_allclose(_grasp_run(edited), _grasp_run(compiled), atol=1e-9)
 
 
 @pytest.mark.parametrize("kwargs,match", [

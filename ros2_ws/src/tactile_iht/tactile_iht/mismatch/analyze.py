@@ -24,6 +24,8 @@ HELD_GAIN_MIN = 0.05  # and the held-out residual energy falls by at least 5 %
 LATER_GAIN_MIN = 0.10  # a second/third effect must earn more: model-form error of the first is not a new effect
 Z95 = 1.96
 UNEXPLAINED_RATIO = 1.5  # normalised residual RMS (1 = noise floor) above which a group is "not explained"
+COM_START_M = 0.008     # COM offset starts: 0 and +-8 mm along each object axis
+INTERNAL_START_HZ = (1.0, 2.0, 4.0, 8.0, 15.0)  # internal-mass frequency starts (and the PSD peak)
 LINE_SHARE_MIN = 0.5     # share of the joint remainder that a line in q explains: a structured remainder
 # (benchmark: joint stiffness 0.93 after backlash was fitted to it, the coulomb+tilt pair 0.74 after
 # coulomb with tilt not found; every other case <= 0.19)
@@ -81,8 +83,38 @@ def _passes(s: dict, floor_rss: dict | None = None, gain_min: float = HELD_GAIN_
             and all(e["ci_excludes_null"] for e in s["effects"]))
 
 
-def _x0(prob: Problem, e: Effect) -> np.ndarray | None:
-    """Starting points where the no-effect value has no gradient."""
+def _mode_seen(e: Effect, th: np.ndarray) -> bool:
+    """False for an internal mass whose fitted frequency sits at a bound of its range: rigid (at the
+    top) or never excited (at the bottom), i.e. extra object mass, not a moving one. It then cannot
+    add to object_mass in their joint test (the wide mass x2 case split the mass into x1.49 and a
+    0.185 kg "internal mass" at 20 Hz)."""
+    if e.name != "internal_mass":
+        return True
+    lo, hi = (float(b[1]) for b in bounds(e)[:2])
+    return lo + 0.02 * (hi - lo) < float(th[1]) < hi - 0.02 * (hi - lo)
+
+
+def _best_start(prob: Problem, e: Effect, state: State, starts: list) -> np.ndarray:
+    """Of several starting points (on top of `state`), the one with the least training residual
+    energy: one rollout batch. For parameters whose residual has several minima (a frequency, a
+    COM direction), so the local fit does not start in the wrong valley."""
+    states = []
+    for x in starts:
+        st = state.copy()
+        e.set(st, np.asarray(x, float))
+        states.append(st)
+    sims = prob.simulate(prob.train, states)
+    rss = [float(np.sum(prob.vector(prob.train, [s[i] for s in sims], st)[0] ** 2)) for i, st in enumerate(states)]
+    return np.asarray(starts[int(np.argmin(rss))], float)
+
+
+def _x0(prob: Problem, e: Effect, state: State | None = None) -> np.ndarray | None:
+    """Starting points where the no-effect value has no gradient, or where the residual has
+    several minima (internal-mass frequency, COM direction: the best of a coarse set)."""
+    state = state or State()
+    if e.name == "com_offset":
+        starts = [np.zeros(3)] + [s * COM_START_M * np.eye(3)[i] for i in range(3) for s in (1, -1)]
+        return _best_start(prob, e, state, starts)
     if e.name == "saturation":
         top = max(float(np.abs(c.rec.field).max()) for c in prob.train if c.rec.has_tactile)
         return np.array([1.0 / top])
@@ -103,10 +135,10 @@ def _x0(prob: Problem, e: Effect) -> np.ndarray | None:
         return None
     if e.name == "internal_mass":
         c = prob.train[0]
-        base = State()
-        r = c.residual(c.predict(prob.simulate([c], [base])[0][0], base))["obj"]
+        r = c.residual(c.predict(prob.simulate([c], [state])[0][0], state))["obj"]
         f, _ = psd_peak(np.linalg.norm(r[:, :3], axis=1), C.MOCAP_HZ, fmin=1.0)
-        return np.array([0.02, float(np.clip(f, 1.0, 15.0))])
+        freqs = sorted({float(np.clip(f, 1.0, 15.0)), *INTERNAL_START_HZ})
+        return _best_start(prob, e, state, [np.array([0.02, fq]) for fq in freqs])
     return None
 
 
@@ -206,7 +238,7 @@ def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
             f = ft
             s["screened_out"] = True
     else:
-        f = fit(prob, [e], state, _x0(prob, e))
+        f = fit(prob, [e], state, _x0(prob, e, state))
         s = _summary(f, [e])
     s["runtime_s"], s["state"] = time.time() - t0, f.state
     return s
@@ -296,7 +328,8 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             sj = _summary(fj, [ea, eb])
             add_other = sj["dbic"] - win["dbic"]            # Delta BIC of adding `other` to `name`
             add_name = sj["dbic"] - round_s[other]["dbic"]  # Delta BIC of adding `name` to `other`
-            sig_a, sig_b = sj["effects"][0]["ci_excludes_null"], sj["effects"][1]["ci_excludes_null"]
+            sig_a = sj["effects"][0]["ci_excludes_null"] and _mode_seen(ea, fj.theta[:ea.k])
+            sig_b = sj["effects"][1]["ci_excludes_null"] and _mode_seen(eb, fj.theta[ea.k:])
             gain_b = 1 - fj.held_rss / max(win["held_rss_after"], 1e-300)
             gain_a = 1 - fj.held_rss / max(round_s[other]["held_rss_after"], 1e-300)
             need_b = add_other < DBIC_MAX and sig_b and gain_b >= HELD_GAIN_MIN

@@ -23,7 +23,7 @@ from .recording import WEAK  # excitation_report prefix: fitted, but not trusted
 DELAYS = ("actuation_delay", "sensor_delay")
 INDEPENDENT = ("obj", "tac")          # streams a joint-sensor delay leaves untouched
 DELAY_REL_MIN = 0.02                  # the independent streams must change by >= 2 % of their energy
-AMBIGUOUS_PAIRS = (("tilt", "object_mass"),)
+AMBIGUOUS_PAIRS = (("tilt", "object_mass"), ("object_mass", "internal_mass"))
 OBJECT_EFFECTS = ("object_mass", "com_offset", "internal_mass")
 # Whole-hand or contact effects that an untestable object effect can look like. torque_scale: a
 # heavier or off-centre object loads the fingers that hold it, which weaker PD gains mimic (the wide

@@ -88,9 +88,11 @@ LIBRARY: tuple[Effect, ...] = (
            "the magnetometer clips at |B| = L"),
 )
 BY_NAME = {e.name: e for e in LIBRARY}
-# Confusable pairs tested jointly (facts 3.4).
+# Confusable pairs tested jointly (facts 3.4). Object mass / internal mass: a sprung mass that
+# barely moves inside the object is extra object mass (a 30 g, 4 Hz internal mass was once named
+# object_mass x1.09 with the internal-mass fit at 1 % less BIC).
 CONFUSABLE = (("actuation_delay", "viscous"), ("actuation_delay", "sensor_delay"), ("coulomb", "backlash"),
-              ("tilt", "object_mass"), ("coulomb", "viscous"), ("torque_scale", "backlash"), ("tilt", "backlash"),
+              ("object_mass", "internal_mass"), ("tilt", "object_mass"), ("coulomb", "viscous"), ("torque_scale", "backlash"), ("tilt", "backlash"),
               ("tilt", "torque_scale"), ("viscous", "torque_scale"))
 
 # bounds of the internal-mass parameters differ per parameter

@@ -11,6 +11,7 @@ backlash, cross-talk, hysteresis, drift, saturation) are `SensorStream`, one sam
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
@@ -173,7 +174,9 @@ def apply_overlay_spec(spec: mujoco.MjSpec, ov: dict) -> None:
 
 
 def apply_overlay(model: mujoco.MjModel, ov: dict) -> None:
-    """Edit a compiled scene model (from sim.scene.build_model) in place."""
+    """Edit a compiled scene model (from sim.scene.build_model) in place. A COM offset needs an
+    object compiled as non-simple (scene.set_body_inertial says so); build_overlay_model puts it in
+    the spec instead."""
     eng, obj = ov.get("engine", {}), ov.get("object", {})
     names = set(eng.get("torque_scale", {})) | set(eng.get("frictionloss", {})) | set(eng.get("damping_add", {}))
     ids, idx = _joint_ids(model, names)
@@ -200,8 +203,13 @@ def apply_overlay(model: mujoco.MjModel, ov: dict) -> None:
 
 
 def build_overlay_model(cfg: SceneConfig, ov: dict) -> mujoco.MjModel:
-    """`sim.scene.build_model(cfg)` with the overlay: spec-level parts before compiling, the rest
-    on the compiled model (after the config's own gains and COM offset, so both compose)."""
+    """`sim.scene.build_model(cfg)` with the overlay: spec-level parts before compiling (the COM
+    offset added to the config's, so both compose and the compiled mass matrix knows it), the rest
+    on the compiled model (after the config's own gains)."""
+    obj = ov.get("object", {})
+    if "com_offset" in obj and cfg.object != "none":
+        cfg = replace(cfg, com_offset=tuple(np.asarray(cfg.com_offset, float) + np.asarray(obj["com_offset"], float)))
+        ov = dict(ov, object={k: v for k, v in obj.items() if k != "com_offset"})
     model = build_model(cfg, edit_spec=lambda spec: apply_overlay_spec(spec, ov))
     apply_overlay(model, ov)
     return model

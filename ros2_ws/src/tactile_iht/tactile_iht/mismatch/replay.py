@@ -84,6 +84,15 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
     return model
 
 
+def mean_quat(q: np.ndarray) -> np.ndarray:
+    """Average orientation of unit quaternions (n, 4) wxyz close to each other: the principal
+    eigenvector of sum q q^T (sign-invariant; Markley et al. 2007)."""
+    q = np.asarray(q, dtype=np.float64)
+    w, v = np.linalg.eigh(q.T @ q)
+    m = v[:, -1]
+    return m if m[0] >= 0 else -m
+
+
 class Replayer:
     """Replays one recording. `run([EngineParams, ...])` -> list of SimOut on the physics grid
     (nthread rollout threads per call; callable from several threads at once)."""
@@ -115,7 +124,7 @@ class Replayer:
         if rec.has_object:
             fp = rec.t_pose <= rec.t_pose[0] + 0.05
             pos = np.median(rec.obj_pos[fp], axis=0) if still else rec.obj_pos[0]
-            quat = rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))]
+            quat = mean_quat(rec.obj_quat[fp]) if still else rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))]
         reset_data(m, d, q0, pos, quat)
         self.q0 = q0
         d.ctrl[self.idx.act_hand] = rec.q_cmd[0]

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import constants as C
 from ..sim.grasp import scripted_grasp
-from ..sim.scene import SceneConfig, SceneIndex, build_spec, reset_data, set_body_inertial
+from ..sim.scene import SceneConfig, SceneIndex, build_spec, offset_com_in_spec, reset_data
 from ..tactile.field_model import FieldModel
 from ..tactile.pointcloud import sample_object_cloud
 from ..tactile.skin import SkinConfig, SkinModel
@@ -106,12 +106,12 @@ def truth_model(scenario: str, effects: dict) -> tuple[mujoco.MjModel, SceneConf
             for g in geoms:
                 spec.add_pair(geomname1="pad_col", geomname2=g.name, condim=3, friction=[mu, mu, 0.005, 1e-4, 1e-4])
     del names
+    if any(cfg.com_offset):
+        offset_com_in_spec(spec, cfg.com_offset)
     model = spec.compile()
     idx = SceneIndex.of(model)
     from ..pd import apply_to_model
     apply_to_model(model, cfg.gains, idx.act_hand)
-    if any(cfg.com_offset):
-        set_body_inertial(model, idx.obj_body, ipos=model.body_ipos[idx.obj_body] + np.asarray(cfg.com_offset))
     extra["play_qpos"] = {i: int(model.jnt_qposadr[model.joint(n).id]) for i, n in extra["play_joints"].items()}
     return model, cfg, extra
 

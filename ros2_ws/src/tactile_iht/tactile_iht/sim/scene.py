@@ -307,18 +307,36 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
 
 
 def build_model(cfg: SceneConfig | None = None, edit_spec=None) -> mujoco.MjModel:
-    """Compile the scene and write the PD gains and COM offset into it. edit_spec(spec), if
-    given, edits the MjSpec before compiling (e.g. mismatch.overlay.apply_overlay_spec)."""
+    """Compile the scene (the COM offset in the spec, offset_com_in_spec) and write the PD gains
+    into it. edit_spec(spec), if given, edits the MjSpec before compiling (e.g.
+    mismatch.overlay.apply_overlay_spec)."""
     cfg = cfg or SceneConfig()
     spec = build_spec(cfg)
     if edit_spec is not None:
         edit_spec(spec)
+    if cfg.object != "none" and any(cfg.com_offset):
+        offset_com_in_spec(spec, cfg.com_offset)
     model = spec.compile()
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
-    if cfg.object != "none" and any(cfg.com_offset):
-        set_body_inertial(model, idx.obj_body, ipos=model.body_ipos[idx.obj_body] + np.asarray(cfg.com_offset, dtype=np.float64))
     return model
+
+
+def offset_com_in_spec(spec: mujoco.MjSpec, offset, body: str = "object") -> None:
+    """Move a body's centre of mass by `offset` (m, body frame) in the spec, before compiling: its
+    inertial is written explicitly (mass, principal inertia and its frame as compiled from the
+    geoms, the COM moved). MuJoCo decides at compile time whether a body is "simple" (COM at its
+    origin: a diagonal block of the sparse mass matrix). A COM moved in the compiled model keeps
+    that structure, so translation and rotation stay uncoupled: an 8 mm offset then moved the joints
+    of a grasp 5e-4 rad (RMS) away from the compiled offset within a second."""
+    probe = spec.compile()
+    b = probe.body(body).id
+    s = spec.body(body)
+    s.explicitinertial = True
+    s.mass = float(probe.body_mass[b])
+    s.inertia = probe.body_inertia[b].copy()
+    s.iquat = probe.body_iquat[b].copy()
+    s.ipos = probe.body_ipos[b] + np.asarray(offset, dtype=np.float64)
 
 
 def set_body_inertial(model: mujoco.MjModel, body: int, *, mass: float | None = None, inertia=None, ipos=None,
@@ -326,17 +344,25 @@ def set_body_inertial(model: mujoco.MjModel, body: int, *, mass: float | None = 
     """Set a body's mass (kg), principal inertia (kg m^2) and/or centre of mass `ipos` (m, body
     frame) in a compiled model, in place, and recompute what MuJoCo derived from them at compile time
     (mj_setConst: the inverse weights that set contact softness, subtree masses); without that a
-    heavier object keeps the nominal one's contacts. A new ipos clears the same-frame flags, or
-    MuJoCo would keep assuming the COM at the body origin. `data`: scratch MjData to reuse."""
+    heavier object keeps the nominal one's contacts. A new ipos clears the same-frame flag (or MuJoCo
+    keeps assuming the COM at the body origin in the kinematics); it is refused for a body compiled
+    as "simple", whose mass-matrix structure assumes the COM at its origin (offset_com_in_spec is the
+    way there). `data`: scratch MjData to reuse."""
     if mass is not None:
         model.body_mass[body] = float(mass)
     if inertia is not None:
         model.body_inertia[body] = np.asarray(inertia, dtype=np.float64)
     if ipos is not None:
-        model.body_ipos[body] = np.asarray(ipos, dtype=np.float64)
+        ipos = np.asarray(ipos, dtype=np.float64)
+        a, n = model.body_dofadr[body], model.body_dofnum[body]
+        simple = bool(model.body_simple[body]) or bool(np.any(model.dof_simplenum[a:a + n]))
+        if simple and not np.allclose(ipos, model.body_ipos[body], rtol=0.0, atol=1e-12):
+            raise ValueError(
+                f"body '{model.body(body).name}' was compiled as a simple body (its COM at its origin: a "
+                "diagonal block of the sparse mass matrix, fixed at compile time); its COM cannot be moved "
+                "after compiling. Move it in the spec (sim.scene.offset_com_in_spec) or give the body a child")
+        model.body_ipos[body] = ipos
         model.body_sameframe[body] = 0
-        if hasattr(model, "body_simple"):
-            model.body_simple[body] = 0
     mujoco.mj_setConst(model, data if data is not None else mujoco.MjData(model))
 
 
