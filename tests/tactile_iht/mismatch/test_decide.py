@@ -56,6 +56,15 @@ def test_pair_choice():
     assert pc("coulomb", "backlash", False, True, other_passes=False) == "coulomb"
 
 
+def test_untestable_object_effects_join_an_ambiguity_of_stand_ins():
+    weak = {e: WEAK + "the object barely moves" for e in decide.OBJECT_EFFECTS}
+    assert decide.untestable_alternatives(["tilt", "object_mass"], weak) == ["com_offset", "internal_mass"]
+    assert decide.untestable_alternatives(["object_mass", "internal_mass"], weak) == ["com_offset"]
+    # not for a delay ambiguity, and not when the object moves enough
+    assert decide.untestable_alternatives(["actuation_delay", "sensor_delay"], weak) == []
+    assert decide.untestable_alternatives(["tilt", "object_mass"], {}) == []
+
+
 def test_stand_ins_only_with_weak_object_excitation_and_residual_left():
     weak = {"object_mass": WEAK + "x", "com_offset": WEAK + "x", "internal_mass": WEAK + "x"}
     assert decide.stand_ins(["tilt"], ["q"], weak) == ["tilt"]

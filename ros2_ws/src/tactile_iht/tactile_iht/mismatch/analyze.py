@@ -407,8 +407,22 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             else:
                 keep.append(x)
         res.accepted = keep
+    # an ambiguity among stand-ins or object effects, with the object barely moving: the object-side
+    # effects this recording cannot test are alternatives too (a 15 mm COM offset along the cylinder
+    # came out as "tilt or object_mass")
+    weak = decide.weak_object_effects(rep) if has_obj else []
+    cand = {c["effects"][0]["effect"]: c for c in res.candidates}
+    for x in res.ambiguous:
+        alts = x.get("alternatives", [])
+        extra = decide.untestable_alternatives(alts, rep) if has_obj else []
+        if extra:
+            x["alternatives"] = alts + extra
+            x.setdefault("estimates", {}).update({w: dict(_estimate(cand[w], BY_NAME[w]), held_gain_alone=cand[w]["held_gain"])
+                                                  for w in extra if w in cand})
+            x["reason"] = x.get("reason", "") + "; the object barely moves, so the object-side effects it cannot test are alternatives too"
+            x.setdefault("fix", rep[weak[0]][len(decide.WEAK):])
     named = {e["effect"] for x in res.accepted for e in x["effects"]}
-    res.unchecked = [w for w in decide.weak_object_effects(rep) if w not in named] if has_obj else []
+    res.unchecked = [w for w in weak if w not in named]
     if not res.accepted and any(u.get("outside_library") for u in res.unexplained):
         res.verdict = "unexplained"      # structured, and not by anything the library has
     elif res.ambiguous and not res.accepted:

@@ -88,3 +88,12 @@ def stand_ins(accepted: list[str], unexplained_groups: list[str], rep: dict) -> 
     if not weak_object_effects(rep) or not unexplained_groups:
         return []
     return [n for n in accepted if n in STAND_INS]
+
+
+def untestable_alternatives(alternatives: list[str], rep: dict) -> list[str]:
+    """Weakly excited object effects to add to an ambiguity among stand-ins or object effects (the
+    object barely moves, so the recording cannot rule them out either); [] when there are none."""
+    weak = weak_object_effects(rep)
+    if not any(a in STAND_INS + OBJECT_EFFECTS for a in alternatives):
+        return []
+    return [w for w in weak if w not in alternatives]
