@@ -124,17 +124,20 @@ class IHTEnv:
         are on the raw field, which this env does not model (sim_node applies them)."""
         import warnings
         from ..mismatch.model import backlash_offset
-        from ..mismatch.overlay import backlash_vector, build_overlay_model, load_overlay, torque_scale_vector
+        from ..mismatch.overlay import (backlash_switch, backlash_vector, build_overlay_model, load_overlay,
+                                        torque_scale_vector)
         self._backlash_offset = backlash_offset   # bound once: it runs every control step
         ov = self.overlay = load_overlay(path)
         self._torque_scale = torque_scale_vector(ov)
         self._backlash = backlash_vector(ov)
+        self._backlash_switch = backlash_switch(ov)
         sensor = ov.get("sensor") or {}
         self._js_delay = float(sensor.get("joint_state_delay_s", 0.0))
         if self._backlash is not None or self._js_delay > 0:
             # control-step history of the sensed joint angles, newest first: (K, N, 16)
             self._jhist = np.zeros((int(self._js_delay // C.CONTROL_DT) + 2, self.n, C.NUM_JOINTS))
-        ignored = sorted(k for k in sensor if k not in ("joint_state_delay_s", "backlash_rad") and sensor[k])
+        ignored = sorted(k for k in sensor if k not in ("joint_state_delay_s", "backlash_rad", "backlash_switch_nm")
+                         and sensor[k])
         if ignored:
             warnings.warn(f"IHTEnv: overlay {path}: sensor effects {ignored} act on the raw field, which the "
                           "training env does not model; ignored here (sim_node applies them)", stacklevel=3)
@@ -154,7 +157,7 @@ class IHTEnv:
         q = self.sim.q if ids is None else self.sim.q[ids]
         if self._backlash is not None:
             tau = self.sim.tau if ids is None else self.sim.tau[ids]
-            q = q - self._backlash_offset(self._backlash, tau)
+            q = q - self._backlash_offset(self._backlash, tau, self._backlash_switch)
         if ids is None:
             self._jhist[1:] = self._jhist[:-1].copy()
             self._jhist[0] = q

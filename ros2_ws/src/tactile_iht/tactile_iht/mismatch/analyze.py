@@ -24,6 +24,7 @@ HELD_GAIN_MIN = 0.05  # and the held-out residual energy falls by at least 5 %
 LATER_GAIN_MIN = 0.10  # a second/third effect must earn more: model-form error of the first is not a new effect
 Z95 = 1.96
 UNEXPLAINED_RATIO = 1.5  # normalised residual RMS (1 = noise floor) above which a group is "not explained"
+BACKLASH_SWITCH_NM = (0.001, 0.002, 0.004, 0.008)  # side-switch widths profiled (model.backlash_offset)
 COM_START_M = 0.008     # COM offset starts: 0 and +-8 mm along each object axis
 INTERNAL_START_HZ = (1.0, 2.0, 4.0, 8.0, 15.0)  # internal-mass frequency starts (and the PSD peak)
 LINE_SHARE_MIN = 0.5     # share of the joint remainder that a line in q explains: a structured remainder
@@ -237,6 +238,17 @@ def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
         else:
             f = ft
             s["screened_out"] = True
+    elif e.name == "backlash":
+        # the width of the side switch is a nuisance parameter of the play model: profiled (the
+        # fit is post-rollout, cheap), the best training fit kept
+        fits = []
+        for w in BACKLASH_SWITCH_NM:
+            st = state.copy()
+            st.sensor.backlash_tau = w
+            fits.append(fit(prob, [e], st, _x0(prob, e, st)))
+        f = min(fits, key=lambda x: x.rss)
+        s = _summary(f, [e])
+        s["backlash_switch_nm"] = float(f.state.sensor.backlash_tau)
     else:
         f = fit(prob, [e], state, _x0(prob, e, state))
         s = _summary(f, [e])
@@ -324,7 +336,11 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
                 continue
             ea, eb = BY_NAME[name], BY_NAME[other]
             x0 = np.concatenate([_vals(win, ea), _vals(round_s[other], eb)])
-            fj = fit(prob, [ea, eb], state, x0)
+            sjs = state
+            if "backlash" in (name, other):
+                sjs = state.copy()
+                sjs.sensor.backlash_tau = (win if name == "backlash" else round_s[other])["state"].sensor.backlash_tau
+            fj = fit(prob, [ea, eb], sjs, x0)
             sj = _summary(fj, [ea, eb])
             add_other = sj["dbic"] - win["dbic"]            # Delta BIC of adding `other` to `name`
             add_name = sj["dbic"] - round_s[other]["dbic"]  # Delta BIC of adding `name` to `other`

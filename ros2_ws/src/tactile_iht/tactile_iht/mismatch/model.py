@@ -28,6 +28,7 @@ class SensorParams:
 
     sensor_delay: float = 0.0                                            # s, joint-state stream
     backlash: np.ndarray = field(default_factory=lambda: np.zeros(16))  # rad half-width per joint
+    backlash_tau: float = TAU0                                           # N*m, width of the side switch
     crosstalk: float = 0.0                                               # fraction leaked from neighbours
     hysteresis: float = 0.0                                              # T, play half-width
     drift: float = 0.0                                                   # T/s, common linear drift
@@ -53,10 +54,11 @@ def crosstalk_kernel() -> np.ndarray:
     return k / k.sum(1, keepdims=True)
 
 
-def backlash_offset(beta, tau):
+def backlash_offset(beta, tau, tau0: float = TAU0):
     """Encoder reading minus link angle for a play of beta rad: the link rests on the side of the
-    gap the transmitted torque tau (N*m) pushes it to (smoothed over TAU0)."""
-    return beta * np.tanh(np.asarray(tau) / TAU0)
+    gap the transmitted torque tau (N*m) pushes it to, the switch smoothed over tau0 N*m (the gap
+    is crossed while the load changes sign, not at once)."""
+    return beta * np.tanh(np.asarray(tau) / tau0)
 
 
 def play(x: np.ndarray, h: float) -> np.ndarray:
@@ -101,7 +103,7 @@ class Channel:
             # the link rests on the side of the gap the transmitted load pushes it to
             tau = sim.link_torque(rep.idx.dof_hand)
             k = np.clip(np.searchsorted(sim.t, t), 0, len(sim.t) - 1)
-            q = q - backlash_offset(sen.backlash, tau[k])
+            q = q - backlash_offset(sen.backlash, tau[k], sen.backlash_tau)
         out["q"] = q
         if rec.has_object:
             out["obj_pos"] = sim.at("obj_pos", rec.t_pose)

@@ -20,7 +20,7 @@ import yaml
 
 from .. import constants as C
 from ..sim.scene import SceneConfig, SceneIndex, build_model, gravity_vector, set_body_inertial
-from .model import State, backlash_offset, crosstalk_kernel
+from .model import TAU0, State, backlash_offset, crosstalk_kernel
 
 VERSION = 1
 
@@ -55,6 +55,7 @@ def overlay_from_state(st: State, accepted: list[str], tilt_deg: float = 0.0) ->
         ov["sensor"]["joint_state_delay_s"] = float(s.sensor_delay)
     if "backlash" in accepted:
         ov["sensor"]["backlash_rad"] = {J[i]: float(v) for i, v in enumerate(s.backlash) if v > 1e-5}
+        ov["sensor"]["backlash_switch_nm"] = float(s.backlash_tau)
     if "taxel_crosstalk" in accepted:
         ov["sensor"]["taxel_crosstalk"] = float(s.crosstalk)
     if "sensor_hysteresis" in accepted:
@@ -74,12 +75,12 @@ def save_overlay(ov: dict, path: str | Path) -> None:
 SCHEMA = {
     "engine": ("command_delay_s", "torque_scale", "frictionloss", "damping_add", "gravity", "tilt_rad"),
     "object": ("mass_scale", "com_offset", "pad_friction", "internal_mass"),
-    "sensor": ("joint_state_delay_s", "backlash_rad", "taxel_crosstalk", "hysteresis_t", "drift_t_per_s",
-               "saturation_t"),
+    "sensor": ("joint_state_delay_s", "backlash_rad", "backlash_switch_nm", "taxel_crosstalk", "hysteresis_t",
+               "drift_t_per_s", "saturation_t"),
 }
 _PER_JOINT = ("torque_scale", "frictionloss", "damping_add", "backlash_rad")
 _VECTORS = {"gravity": 3, "tilt_rad": 2, "com_offset": 3}
-_POSITIVE = ("torque_scale", "mass_scale", "pad_friction", "saturation_t")
+_POSITIVE = ("torque_scale", "mass_scale", "pad_friction", "saturation_t", "backlash_switch_nm")
 _SIGNED = ("drift_t_per_s", "taxel_crosstalk")
 
 
@@ -231,6 +232,11 @@ def torque_scale_vector(ov: dict) -> np.ndarray | None:
     return _joint_vector(ov.get("engine", {}).get("torque_scale"), 1.0)
 
 
+def backlash_switch(ov: dict) -> float:
+    """sensor.backlash_switch_nm: N*m over which the link changes side of the gap (default TAU0)."""
+    return float(ov.get("sensor", {}).get("backlash_switch_nm", TAU0))
+
+
 def backlash_vector(ov: dict) -> np.ndarray | None:
     """sensor.backlash_rad as (16,) CAN order, rad (0 where not named); None without it."""
     return _joint_vector(ov.get("sensor", {}).get("backlash_rad"), 0.0)
@@ -249,6 +255,7 @@ class SensorStream:
         self.s = ov.get("sensor", {}) or {}
         self.delay = float(self.s.get("joint_state_delay_s", 0.0))
         self.beta = backlash_vector(ov)
+        self.beta_switch = backlash_switch(ov)
         self.kernel = crosstalk_kernel() if self.s.get("taxel_crosstalk") else None
         self.reset()
 
@@ -261,7 +268,7 @@ class SensorStream:
         """(q, qd, tau), each (16,): what the sensor reports at time t."""
         q = np.array(q, float)
         if self.beta is not None:
-            q = q - backlash_offset(self.beta, tau)
+            q = q - backlash_offset(self.beta, tau, self.beta_switch)
         if self.delay <= 0:
             return q, np.array(qd, float), np.array(tau, float)
         h = self._hist
