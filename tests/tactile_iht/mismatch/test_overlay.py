@@ -35,6 +35,7 @@ def write(tmp_path, ov, name="overlay.yaml"):
     ({"mismatch_overlay": 1, "engine": {"torque_scale": {J2: -1.0}}}, "engine.torque_scale must be > 0"),
     ({"mismatch_overlay": 1, "object": {"mass_scale": "heavy"}}, "object.mass_scale must be a finite number"),
     ({"mismatch_overlay": 1, "object": {"com_offset": [0.0, 0.01]}}, "object.com_offset must be a list of 3"),
+    ({"mismatch_overlay": 1, "sensor": {"backlash_switch_nm": 0.0}}, "sensor.backlash_switch_nm must be > 0"),
 ])
 def test_bad_overlay_files_name_the_file_and_the_problem(tmp_path, content, msg):
     p = tmp_path / "missing.yaml" if content is None else write(tmp_path, content)
@@ -85,6 +86,10 @@ def test_sensor_stream_equals_the_tools_sensor_model_on_the_whole_stream():
     # backlash by hand on joint 2 only: q - beta tanh(tau / 2 mN*m), the tool's switch
     np.testing.assert_allclose(q_stream[:, 2], q[:, 2] - 0.01 * np.tanh(tau[:, 2] / 0.002))
     np.testing.assert_array_equal(np.delete(q_stream, 2, 1), np.delete(q, 2, 1))
+    # a fitted switch width (sensor.backlash_switch_nm) replaces the default
+    wide = SensorStream({"mismatch_overlay": 1, "sensor": {"backlash_rad": {J2: 0.01}, "backlash_switch_nm": 0.004}})
+    q_wide = np.stack([wide.joints(t[k], q[k], q[k], tau[k])[0] for k in range(n)])
+    np.testing.assert_allclose(q_wide[:, 2], q[:, 2] - 0.01 * np.tanh(tau[:, 2] / 0.004))
 
 
 def test_sensor_stream_delay_reports_the_state_of_t_minus_d():
