@@ -248,6 +248,7 @@ def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
             fits.append(fit(prob, [e], st, _x0(prob, e, st)))
         f = min(fits, key=lambda x: x.rss)
         s = _summary(f, [e])
+        s["dbic"] += float(np.log(f.n_eff))   # the profiled width is one more parameter
         s["backlash_switch_nm"] = float(f.state.sensor.backlash_tau)
     else:
         f = fit(prob, [e], state, _x0(prob, e, state))
