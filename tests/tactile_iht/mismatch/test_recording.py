@@ -61,6 +61,8 @@ def test_cli_missing_topics_and_no_held_out(tmp_path, capsys):
     assert "need a held-out recording" in capsys.readouterr().err
     assert main([str(tmp_path / "absent.npz"), "--out", str(tmp_path / "o")]) == 2
     assert "does not exist" in capsys.readouterr().err
+    assert main([str(p), str(p), "--workers", "0", "--out", str(tmp_path / "o")]) == 2
+    assert "workers must be an integer >= 1" in capsys.readouterr().err
 
 
 def test_analysis_never_reads_the_generator():

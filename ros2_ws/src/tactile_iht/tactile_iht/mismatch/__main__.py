@@ -47,6 +47,8 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=None)
     ap.add_argument("--out", required=True)
     ap.add_argument("--effects", default=None, help="comma-separated subset of the library (default: all)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="candidate fits run at once (default: one per two cores, at least 2)")
     a = ap.parse_args(argv)
     try:
         recs = [load_any(p) for p in a.recordings]
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
         from .analyze import analyze
         from .report import write_report
         only = a.effects.split(",") if a.effects else None
-        res = analyze(cfg, recs, held, progress=lambda s: print(s, flush=True), only=only)
+        res = analyze(cfg, recs, held, progress=lambda s: print(s, flush=True), only=only, workers=a.workers)
         js = write_report(res, a.out, cfg.tilt_deg)
     except (RecordingError, ValueError) as e:
         print(f"mismatch: error: {e}", file=sys.stderr)

@@ -261,6 +261,8 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
             only: list[str] | None = None, workers: int | None = None) -> Analysis:
     """workers: candidate fits run at once (default: one per two cores, at least 2; each rollout
     batch also uses two threads)."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1 (candidate fits run at once), got {workers!r}")
     workers = workers or max(2, (os.cpu_count() or 2) // 2)
     t_start = time.time()
     res = Analysis()
