@@ -7,7 +7,7 @@ import yaml
 
 from tactile_iht import constants as C
 from tactile_iht.mismatch.model import crosstalk_kernel, play
-from tactile_iht.mismatch.overlay import SensorStream, build_overlay_model, load_overlay
+from tactile_iht.mismatch.overlay import SensorStream, apply_overlay, build_overlay_model, load_overlay
 from tactile_iht.sim.objects import get_object
 from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model
 
@@ -102,3 +102,21 @@ def test_sensor_stream_delay_reports_the_state_of_t_minus_d():
     expect = np.stack([np.interp(np.maximum(t - 0.01, 0.0), t, q[:, j]) for j in range(16)], axis=1)
     np.testing.assert_allclose(out, expect, atol=1e-12)
     assert np.abs(out - q).max() > 0.01   # the delay is visible
+
+
+def test_overlay_com_offset_composes_with_the_config_and_reaches_the_dynamics(tmp_path):
+    """The overlay's COM goes into the spec with the config's own (the compiled object, "simple",
+    could not take it afterwards): the model equals build_model at the summed offset, and
+    apply_overlay on a compiled model refuses it by name."""
+    ov = load_overlay(write(tmp_path, {"mismatch_overlay": 1, "object": {"com_offset": [0.004, 0.0, 0.002],
+                                                                          "mass_scale": 1.2}}))
+    cfg = SceneConfig(object="cylinder_train", com_offset=(0.0, 0.003, 0.0))
+    m = build_overlay_model(cfg, ov)
+    want = build_model(SceneConfig(object="cylinder_train", com_offset=(0.004, 0.003, 0.002)))
+    ix = SceneIndex.of(m)
+    np.testing.assert_allclose(m.body_ipos[ix.obj_body], want.body_ipos[ix.obj_body], atol=1e-12)
+    a, n = m.body_dofadr[ix.obj_body], m.body_dofnum[ix.obj_body]
+    np.testing.assert_array_equal(m.dof_simplenum[a:a + n], want.dof_simplenum[a:a + n])
+    assert m.body_mass[ix.obj_body] == pytest.approx(1.2 * want.body_mass[ix.obj_body])
+    with pytest.raises(ValueError, match="compiled as a simple body"):
+        apply_overlay(build_model(SceneConfig(object="cylinder_train")), ov)
