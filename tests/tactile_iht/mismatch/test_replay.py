@@ -58,3 +58,13 @@ def test_mean_quat_averages_noisy_orientations():
     want = base.as_quat()[[3, 0, 1, 2]]
     assert min(np.abs(m - want).max(), np.abs(m + want).max()) < 1e-6
     assert abs(np.linalg.norm(m) - 1) < 1e-12 and m[0] >= 0
+
+
+def test_tool_model_takes_the_configs_com_offset_as_the_scene_does():
+    """The config's COM goes into the spec (as build_model), and the object is not "simple", so the
+    COM candidates can still be edited after compiling."""
+    cfg = SceneConfig(object="cylinder_train", com_offset=(0.004, 0.0, 0.002))
+    m, scene = tool_model(cfg), build_model(cfg)
+    b = SceneIndex.of(m).obj_body
+    np.testing.assert_allclose(m.body_ipos[b], scene.body_ipos[b], atol=1e-12)
+    assert m.body_simple[b] == 0 and not m.dof_simplenum[m.body_dofadr[b]:m.body_dofadr[b] + 6].any()

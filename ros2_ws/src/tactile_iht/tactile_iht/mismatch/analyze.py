@@ -245,7 +245,7 @@ def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
         for w in BACKLASH_SWITCH_NM:
             st = state.copy()
             st.sensor.backlash_tau = w
-            fits.append(fit(prob, [e], st, _x0(prob, e, st)))
+            fits.append(fit(prob, [e], st))
         f = min(fits, key=lambda x: x.rss)
         s = _summary(f, [e])
         s["dbic"] += float(np.log(f.n_eff))   # the profiled width is one more parameter

@@ -6,7 +6,8 @@ The tool model is `build_spec(SceneConfig)` plus, per joint, two zero-command ve
 velocity V0) and `mm_visc_*` (unclamped: viscous b*qd); the pad geom gets contact priority so a
 pad friction edit acts on the object-pad pair alone; with an object, a dormant internal slide
 mass (1e-6 kg) is attached so a sloshing candidate can be switched on without changing the
-model's structure. Rollouts use `mujoco.rollout` (native, threaded): the command is the
+model's structure; that child also keeps the object from being compiled as a "simple" body, so the
+mass and COM candidates can be edited into the compiled model (scene.set_body_inertial). Rollouts use `mujoco.rollout` (native, threaded): the command is the
 recorded 20 Hz target held at 300 Hz (PD inside each step), shifted by the candidate actuation
 delay with linear blending between whole physics steps.
 """
@@ -22,7 +23,8 @@ import numpy as np
 
 from .. import constants as C
 from ..pd import apply_to_model
-from ..sim.scene import SceneConfig, SceneIndex, build_spec, gravity_vector, reset_data, set_body_inertial
+from ..sim.scene import (SceneConfig, SceneIndex, build_spec, gravity_vector, offset_com_in_spec, reset_data,
+                         set_body_inertial)
 from .recording import Recording
 
 V0 = 0.02            # rad/s: the tool's Coulomb regularisation velocity
@@ -70,6 +72,8 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
                     range=[-0.02, 0.02], limited=mujoco.mjtLimited.mjLIMITED_TRUE, stiffness=0.0, damping=0.0)
         w.add_geom(name="mm_internal_geom", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.003, 0, 0],
                    mass=DORMANT_MASS, contype=0, conaffinity=0, rgba=[0, 0, 1, 0.2])
+        if any(cfg.com_offset):
+            offset_com_in_spec(spec, cfg.com_offset)   # as build_model does
     model = spec.compile()
     idx = SceneIndex.of(model)
     apply_to_model(model, cfg.gains, idx.act_hand)
@@ -78,9 +82,6 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
         w = 2 * np.pi * DORMANT_HZ
         model.jnt_stiffness[j] = DORMANT_MASS * w ** 2
         model.dof_damping[model.jnt_dofadr[j]] = 2 * 0.7 * DORMANT_MASS * w
-    if cfg.object != "none" and any(cfg.com_offset):
-        b = idx.obj_body
-        set_body_inertial(model, b, ipos=model.body_ipos[b] + np.asarray(cfg.com_offset, dtype=np.float64))
     return model
 
 
