@@ -73,3 +73,31 @@ def test_analysis_never_reads_the_generator():
     for f in root.glob("*.py"):
         if f.name != "synthetic.py":
             assert "synthetic" not in f.read_text(), f"{f.name} refers to the truth generator"
+
+
+def _with_object(speed: float, noise: float = 1e-4, seed: int = 0) -> Recording:
+    """The bare recording plus a 240 Hz object pose moving at `speed` m/s along x, with mocap noise."""
+    r = _rec()
+    tp = np.arange(0, r.duration, 1 / C.MOCAP_HZ)
+    rng = np.random.default_rng(seed)
+    pos = np.array([0.0, 0.0, 0.05]) + np.outer(tp, [speed, 0.0, 0.0]) + rng.normal(0, noise, (len(tp), 3))
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(tp), 1))
+    r.t_pose, r.obj_pos, r.obj_quat = tp, pos, quat
+    return r
+
+
+def test_start_speed_is_the_line_through_the_first_quarter_second():
+    from tactile_iht.mismatch.recording import start_speed
+    v, se = start_speed(_with_object(0.003, noise=0.0))
+    assert v == pytest.approx(0.003, rel=1e-9) and se == pytest.approx(0.0, abs=1e-12)
+    # 61 samples over 0.25 s with 0.1 mm noise: se = sigma / sqrt(sum (t - tbar)^2) = 1e-4 / sqrt(61 * 0.25^2 / 12)
+    v, se = start_speed(_with_object(0.0))
+    assert se == pytest.approx(1e-4 / np.sqrt(61 * 0.25 ** 2 / 12 * (1 + 2 / 60)), rel=0.2)
+    assert v < 4 * se
+
+
+def test_an_object_moving_at_the_start_is_warned_about_a_resting_one_is_not():
+    w = validate(_with_object(0.003))
+    assert len(w) == 1 and w[0].startswith("r: the object is moving at 3.0 mm/s") and "settled grasp" in w[0]
+    assert validate(_with_object(0.0)) == []
+    assert validate(_with_object(0.0002)) == []      # 0.2 mm/s: below the 0.5 mm/s threshold

@@ -25,6 +25,8 @@ OBJ_MOVE_MIN_M = 0.020
 OBJ_ROT_MIN_RAD = 0.26    # 15 deg
 WEAK = "weakly excited: "  # excitation_report prefix: the effect is fitted, but not trusted as a stand-in
 MAX_GAP_S = 0.25          # a larger hole in a stream is a clock jump or a dropout, not jitter
+START_WINDOW_S = 0.25     # the object's speed at the start: a line fit through its first 0.25 s
+START_SPEED_MAX = 5e-4    # m/s: a faster object at the start gets a warning (if the fit is 4 se above zero)
 
 
 class RecordingError(ValueError):
@@ -138,6 +140,14 @@ def validate(rec: Recording, min_duration: float = MIN_DURATION_S) -> list[str]:
     if dur < min_duration:
         raise RecordingError(f"{rec.name}: recording too short: {dur:.2f} s of joint states; need >= {min_duration:g} s "
                              "(record >= 20 s of excitation: multisine/chirp per joint with reversals and holds)")
+    if rec.has_object:
+        v, se = start_speed(rec)
+        if v > START_SPEED_MAX and v > 4 * se:
+            warnings.append(
+                f"{rec.name}: the object is moving at {1e3 * v:.1f} mm/s (+-{1e3 * se:.1f}) when the recording starts: a replay "
+                "starts it from a pose known only to the mocap noise, and in contact that makes the simulation's "
+                "joints and object non-reproducible (the reproducibility floor), which limits what object effects "
+                "can be named; start recording from a settled grasp, with the object at rest")
     lo, hi = rec.t_js[0], rec.t_js[-1]
     if rec.t_cmd[0] > lo + 0.5 or rec.t_cmd[-1] < hi - 1.0:
         warnings.append(f"commands cover {rec.t_cmd[0] - lo:+.2f}..{rec.t_cmd[-1] - lo:+.2f} s of the joint-state span; "
@@ -192,6 +202,21 @@ def excitation_report(rec: Recording) -> dict[str, str]:
         for e in ("taxel_crosstalk", "sensor_hysteresis", "saturation"):
             out[e] = "the tactile field hardly varies (palm never loaded/unloaded); press and release objects on the pad"
     return out
+
+
+def start_speed(rec: Recording, window: float = START_WINDOW_S) -> tuple[float, float]:
+    """(m/s, m/s): the object's speed when the recording starts, from a least-squares line through
+    its positions in the first `window` seconds, and the standard error of that speed."""
+    p, t = np.asarray(rec.obj_pos, float), np.asarray(rec.t_pose, float)
+    use = (t <= t[0] + window) & np.all(np.isfinite(p), axis=1)
+    if use.sum() < 4:
+        return 0.0, float("inf")
+    X = np.stack([np.ones(use.sum()), t[use] - t[0]], 1)
+    coef, *_ = np.linalg.lstsq(X, p[use], rcond=None)
+    r = p[use] - X @ coef
+    s2 = float(np.sum(r ** 2)) / (3 * (use.sum() - 2))
+    se_axis = np.sqrt(s2 * np.linalg.inv(X.T @ X)[1, 1])
+    return float(np.linalg.norm(coef[1])), float(se_axis)
 
 
 def object_motion(rec: Recording) -> tuple[float, float]:
