@@ -206,7 +206,8 @@ def excitation_report(rec: Recording) -> dict[str, str]:
 
 def start_speed(rec: Recording, window: float = START_WINDOW_S) -> tuple[float, float]:
     """(m/s, m/s): the object's speed when the recording starts, from a least-squares line through
-    its positions in the first `window` seconds, and the standard error of that speed."""
+    its positions in the first `window` seconds, and the standard error of one axis' slope (the
+    speed's, once the speed is well above it). Fewer than 4 samples: (0, inf)."""
     p, t = np.asarray(rec.obj_pos, float), np.asarray(rec.t_pose, float)
     use = (t <= t[0] + window) & np.all(np.isfinite(p), axis=1)
     if use.sum() < 4:
