@@ -233,10 +233,10 @@ def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
         ft = fit(prob, [et], state)
         s = _summary(ft, [et])
         if s["dbic"] < 0 or s["held_gain"] >= 0.02:   # lenient: the tied value may fit half the joints
-            tied = {"dbic": s["dbic"], "held_gain": s["held_gain"]}
+            screen = {"dbic": s["dbic"], "held_gain": s["held_gain"]}
             f = fit(prob, [e], state, np.full(16, ft.theta[0]))
             s = _summary(f, [e])
-            s["tied"] = tied   # kept for the report: it does not predict the per-joint fit (docs/mismatch.md)
+            s["tied"] = screen   # kept for the report: it does not predict the per-joint fit (docs/mismatch.md)
         else:
             f = ft
             s["screened_out"] = True
