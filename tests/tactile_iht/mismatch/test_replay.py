@@ -45,19 +45,26 @@ def test_overlay_mass_scale_equals_a_model_compiled_with_that_mass():
     _compare(base, build_model(SceneConfig(object="cylinder_train", object_mass=2.0 * m)), idx)
 
 
-def test_mean_quat_averages_noisy_orientations():
-    """The initial object orientation is the average of the first 50 ms of mocap (one sample has
-    0.1 deg of noise): rotations about a known one by +-a average to it, sign flips included."""
+def test_initial_object_orientation_is_the_average_of_the_first_50_ms():
+    """One mocap sample has 0.1 deg of noise, so the replay starts from the average orientation of
+    the first 50 ms: rotations about a known one by +-a average to it, sign flips included."""
     from scipy.spatial.transform import Rotation
-    from tactile_iht.mismatch.replay import mean_quat
+    rec, _ = generate("contact", {}, 3, 1.0)
     base = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])
-    rots = [base * Rotation.from_rotvec(v) for v in ([0.01, 0, 0], [-0.01, 0, 0], [0, 0.02, 0], [0, -0.02, 0])]
-    q = np.array([r.as_quat()[[3, 0, 1, 2]] for r in rots])
-    q[1] *= -1                                   # the same orientation, other sign
-    m = mean_quat(q)
+    first = np.flatnonzero(rec.t_pose <= rec.t_pose[0] + 0.05)
+    assert len(first) >= 8
+    rec.obj_quat = rec.obj_quat.copy()
+    for i, k in enumerate(first[:8]):
+        v = np.zeros(3)
+        v[(i // 2) % 3] = (0.01 if i < 6 else 0.02) * (1 if i % 2 == 0 else -1)
+        q = (base * Rotation.from_rotvec(v)).as_quat()[[3, 0, 1, 2]]
+        rec.obj_quat[k] = -q if i == 1 else q                # the same orientation, other sign
+    rec.obj_quat[first[8:]] = base.as_quat()[[3, 0, 1, 2]]
+    rep = Replayer(SceneConfig(object=rec.meta["object"]), rec)
+    a = 1 + SceneIndex.of(rep.base).obj_qpos
+    got = rep.state0[a + 3:a + 7]
     want = base.as_quat()[[3, 0, 1, 2]]
-    assert min(np.abs(m - want).max(), np.abs(m + want).max()) < 1e-6
-    assert abs(np.linalg.norm(m) - 1) < 1e-12 and m[0] >= 0
+    assert min(np.abs(got - want).max(), np.abs(got + want).max()) < 1e-6
 
 
 def test_tool_model_takes_the_configs_com_offset_as_the_scene_does():

@@ -7,19 +7,21 @@ velocity V0) and `mm_visc_*` (unclamped: viscous b*qd); the pad geom gets contac
 pad friction edit acts on the object-pad pair alone; with an object, a dormant internal slide
 mass (1e-6 kg) is attached so a sloshing candidate can be switched on without changing the
 model's structure; that child also keeps the object from being compiled as a "simple" body, so the
-mass and COM candidates can be edited into the compiled model (scene.set_body_inertial). Rollouts use `mujoco.rollout` (native, threaded): the command is the
-recorded 20 Hz target held at 300 Hz (PD inside each step), shifted by the candidate actuation
-delay with linear blending between whole physics steps.
+mass and COM candidates can be edited into the compiled model (scene.set_body_inertial). Rollouts
+use `mujoco.rollout` (native, threaded): the command is the recorded 20 Hz target held at 300 Hz
+(PD inside each step), shifted by the candidate actuation delay with linear blending between whole
+physics steps.
 """
 from __future__ import annotations
 
 import copy
 import threading
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import mujoco
 import mujoco.rollout
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .. import constants as C
 from ..pd import apply_to_model
@@ -85,15 +87,6 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
     return model
 
 
-def mean_quat(q: np.ndarray) -> np.ndarray:
-    """Average orientation of unit quaternions (n, 4) wxyz close to each other: the principal
-    eigenvector of sum q q^T (sign-invariant; Markley et al. 2007)."""
-    q = np.asarray(q, dtype=np.float64)
-    w, v = np.linalg.eigh(q.T @ q)
-    m = v[:, -1]
-    return m if m[0] >= 0 else -m
-
-
 class Replayer:
     """Replays one recording. `run([EngineParams, ...])` -> list of SimOut on the physics grid
     (nthread rollout threads per call; callable from several threads at once)."""
@@ -125,7 +118,8 @@ class Replayer:
         if rec.has_object:
             fp = rec.t_pose <= rec.t_pose[0] + 0.05
             pos = np.median(rec.obj_pos[fp], axis=0) if still else rec.obj_pos[0]
-            quat = mean_quat(rec.obj_quat[fp]) if still else rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))]
+            quat = (Rotation.from_quat(rec.obj_quat[fp][:, [1, 2, 3, 0]]).mean().as_quat()[[3, 0, 1, 2]] if still
+                    else rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))])   # wxyz; mean: sign-invariant
         reset_data(m, d, q0, pos, quat)
         self.q0 = q0
         d.ctrl[self.idx.act_hand] = rec.q_cmd[0]
