@@ -8,6 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .. import constants as C
 from ..sim.scene import SceneConfig
@@ -265,7 +266,14 @@ def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pro
     batch also uses two threads)."""
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers must be an integer >= 1 (candidate fits run at once), got {workers!r}")
-    workers = workers or max(2, (os.cpu_count() or 2) // 2)
+    # single-threaded BLAS: its products here are small (J^T J), and its idle threads spin against
+    # the rollout threads (wide object-mass case on 2 cores: 45 -> 28 s of CPU, 18.8 -> 15.9 s)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _analyze(cfg, train, held, progress, only, workers or max(2, (os.cpu_count() or 2) // 2))
+
+
+def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], progress, only: list[str] | None,
+             workers: int) -> Analysis:
     t_start = time.time()
     res = Analysis()
     for r in train + held:
