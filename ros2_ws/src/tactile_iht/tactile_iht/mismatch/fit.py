@@ -14,6 +14,7 @@ from .model import FLOORS, Channel, State, noise_floor
 from .signatures import n_eff
 
 GROUPS = ("q", "obj", "tac")
+FTOL = 1e-4          # LM stops when a step gains, or is predicted to gain, less than this share of the residual
 ROLLOUT_CACHE = 24   # rollouts kept (about 2 MB each for 8 s of contact)
 
 
@@ -118,11 +119,45 @@ class FitResult:
         return 1.0 - self.held_rss / self.held_rss0 if self.held_rss0 > 0 else 0.0
 
 
+def bounded_step(A: np.ndarray, g: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 lam: float) -> np.ndarray:
+    """The damped Gauss-Newton step (A + lam diag(A)) d = -g within the bounds. A parameter at a
+    bound that the descent pushes further out is held there; one that the step would carry past a
+    bound is put on it, and the others are solved again given that move (clipping alone leaves them
+    with a step computed for a move that does not happen)."""
+    held = ((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0))
+    d = np.zeros(len(theta))
+    for _ in range(len(theta)):
+        free = ~held
+        if not free.any():
+            break
+        M = A[np.ix_(free, free)]
+        M = M + lam * np.diag(np.maximum(np.diag(M), 1e-12))
+        rhs = -(g[free] + A[np.ix_(free, held)] @ d[held])
+        try:
+            d[free] = np.linalg.solve(M, rhs)
+        except np.linalg.LinAlgError:
+            d[free] = np.linalg.lstsq(M, rhs, rcond=None)[0]
+        t = theta + d
+        over = free & ((t < lo) | (t > hi))
+        if not over.any():
+            break
+        d[over] = np.clip(t, lo, hi)[over] - theta[over]
+        held |= over
+    return d
+
+
 def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None = None,
-        max_iter: int = 5) -> FitResult:
+        max_iter: int = 8) -> FitResult:
     """Levenberg-Marquardt (Marquardt scaling) from x0 (default: the no-effect values) on top of
     `base`. A trial step is rolled out alone; the finite-difference Jacobian is computed only at an
-    accepted one (its rollout is cached, so only the perturbations are rolled out)."""
+    accepted one (its rollout is cached, so only the perturbations are rolled out); steps respect
+    the bounds (bounded_step). Every trial of an engine-side fit costs a rollout, so it stops after
+    max_iter accepted steps, at a rejected one (retries below), or when a step gains, or is
+    predicted to gain, less than FTOL of the residual energy (relative, not in BIC units: n_eff is
+    small while the residual is still structured). The loop it replaced retried a rejected step
+    twice with the damping x5 from 1e-3, which left the step as it was (three trials moved a
+    Coulomb estimate by 0.2 %), and stopped after 5 steps (a doubled object mass at x1.94)."""
     lo, hi, step, null = (np.concatenate(a) for a in zip(*[bounds(e) for e in effects]))
     k = len(lo)
     theta = np.clip(null if x0 is None else np.asarray(x0, float), lo, hi)
@@ -173,30 +208,35 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
     if r0 is None:
         r0 = r
     rss0 = float(r0 @ r0)
-    lam = 1e-3
     cur = float(r @ r)
-    for _ in range(max_iter):
+    # after a rejected step, the damping goes up to at least 1 (about half the step) and it is tried
+    # again: in a sensor-side fit (no rollout) up to 3 max_iter times; in an engine-side fit only
+    # before the first accepted step (an overshoot from the start). Later retries cost a rollout
+    # each, and their half steps zig-zag along the Coulomb kink: one retry per fit made the wide
+    # object-mass case 10 % slower, two 40 %.
+    lam, steps = 1e-3, 0
+    engine = any(e.kind == "engine" for e in effects)
+    retries = 1 if engine else 3 * max_iter
+    while steps < max_iter:
         A = J.T @ J
         gvec = J.T @ r
-        D = np.diag(np.maximum(np.diag(A), 1e-12))
-        improved = False
-        for _ in range(3):
-            try:
-                delta = -np.linalg.solve(A + lam * D, gvec)
-            except np.linalg.LinAlgError:
-                delta = -np.linalg.lstsq(A + lam * D, gvec, rcond=None)[0]
-            t_new = np.clip(theta + delta, lo, hi)
-            r_new = evaluate(t_new, False)[0]
-            new = float(r_new @ r_new)
-            if new < cur:
-                rel = (cur - new) / max(cur, 1e-300)
-                theta, r, cur = t_new, r_new, new
-                J = evaluate(theta, True)[1]
-                lam = max(lam / 3, 1e-7)
-                improved = True
+        delta = bounded_step(A, gvec, theta, lo, hi, lam)
+        if -(2 * gvec @ delta + delta @ A @ delta) < FTOL * cur:
+            break                                # the linear model promises nothing that matters
+        t_new = np.clip(theta + delta, lo, hi)
+        r_new = evaluate(t_new, False)[0]
+        new = float(r_new @ r_new)
+        if not new < cur:                        # (a NaN residual is a rejected step too)
+            if retries == 0 or (engine and steps > 0):
                 break
-            lam *= 5
-        if not improved or rel < 1e-4:
+            retries -= 1
+            lam = max(10 * lam, 1.0)             # try again at about half the step or less
+            continue
+        rel = (cur - new) / cur
+        theta, r, cur, steps = t_new, r_new, new, steps + 1
+        J = evaluate(theta, True)[1]
+        lam = max(lam / 3, 1e-7)
+        if rel < FTOL:
             break
     neff = _neff(r, layout)
     n = len(r)
