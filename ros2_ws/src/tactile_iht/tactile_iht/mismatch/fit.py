@@ -212,8 +212,8 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
     # after a rejected step, the damping goes up to at least 1 (about half the step) and it is tried
     # again: in a sensor-side fit (no rollout) up to 3 max_iter times; in an engine-side fit only
     # before the first accepted step (an overshoot from the start). Later retries cost a rollout
-    # each, and their half steps zig-zag along the Coulomb kink: one retry per fit made the wide
-    # object-mass case 10 % slower, two 40 %.
+    # each, and their half steps zig-zag along the Coulomb kink: one more retry in the few-parameter
+    # fits made the wide object-mass case 10 % slower, two in every engine-side fit 40 %.
     lam, steps = 1e-3, 0
     engine = any(e.kind == "engine" for e in effects)
     retries = 1 if engine else 3 * max_iter
