@@ -96,14 +96,18 @@ def _mode_seen(e: Effect, th: np.ndarray) -> bool:
     return lo + 0.02 * (hi - lo) < float(th[1]) < hi - 0.02 * (hi - lo)
 
 
-def _best_start(prob: Problem, e: Effect, state: State, starts: list) -> np.ndarray:
-    """Of several starting points (on top of `state`), the one with the least training residual
-    energy: one rollout batch. For parameters whose residual has several minima (a frequency, a
-    COM direction), so the local fit does not start in the wrong valley."""
+def _best_start(prob: Problem, e: Effect | list[Effect], state: State, starts: list) -> np.ndarray:
+    """Of several starting points (on top of `state`) of one effect or of several fitted together,
+    the one with the least training residual energy: one rollout batch. For parameters whose
+    residual has several minima (a frequency, a COM direction), so the local fit does not start in
+    the wrong valley."""
+    effects = e if isinstance(e, list) else [e]
+    offs = np.cumsum([0] + [x.k for x in effects])
     states = []
     for x in starts:
         st = state.copy()
-        e.set(st, np.asarray(x, float))
+        for ef, a, b in zip(effects, offs[:-1], offs[1:]):
+            ef.set(st, np.asarray(x, float)[a:b])
         states.append(st)
     sims = prob.simulate(prob.train, states)
     rss = [float(np.sum(prob.vector(prob.train, [s[i] for s in sims], st)[0] ** 2)) for i, st in enumerate(states)]
@@ -348,11 +352,16 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
             if other not in round_s or other in accepted_names or not (other_ok or forced):
                 continue
             ea, eb = BY_NAME[name], BY_NAME[other]
-            x0 = np.concatenate([_vals(win, ea), _vals(round_s[other], eb)])
             sjs = state
             if "backlash" in (name, other):
                 sjs = state.copy()
                 sjs.sensor.backlash_tau = (win if name == "backlash" else round_s[other])["state"].sensor.backlash_tau
+            # the joint model nests both single fits: start from the better of them (the other
+            # effect at its no-effect value) unless both estimates together fit better. Both
+            # together double-count substitutes: two extra masses made the joint fit of internal
+            # mass + object mass 5,755 BIC units worse than internal mass alone (seed 806)
+            va, vb, na, nb = _vals(win, ea), _vals(round_s[other], eb), bounds(ea)[3], bounds(eb)[3]
+            x0 = _best_start(prob, [ea, eb], sjs, [np.concatenate(x) for x in ((va, vb), (va, nb), (na, vb))])
             fj = fit(prob, [ea, eb], sjs, x0)
             sj = _summary(fj, [ea, eb])
             add_other = sj["dbic"] - win["dbic"]            # Delta BIC of adding `other` to `name`
