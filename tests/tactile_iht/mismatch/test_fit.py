@@ -70,3 +70,29 @@ def test_a_fit_started_at_its_optimum_costs_no_trial_rollout():
     f = fit(prob, [decay()], State(), opt)
     np.testing.assert_allclose(f.theta, opt)
     assert prob.evals == 1 + 1 + 2       # the no-effect residual, the start, two perturbations
+
+
+class Substitutes(Curve):
+    """Two effects that are substitutes (an amplitude split between two parameters, as an extra
+    object mass and a rigid internal mass are): y = (a1 + a2) exp(-t)."""
+
+    def vector(self, chans, sims, st):
+        e = sims[0].engine
+        r = (self.y - (e.mass_scale + e.internal_mass) * np.exp(-T)) / SIGMA
+        return r, [("q", 0, (len(r), 1))]
+
+
+def test_a_joint_fit_of_substitutes_starts_from_one_single_fit_not_both():
+    from tactile_iht.mismatch.analyze import _best_start
+
+    def put(attr):
+        return lambda st, th: setattr(st.engine, attr, float(th[0]))
+
+    a = Effect("a1", "engine", ("a",), "-", 0.0, 0.0, 5.0, 1e-3, (), put("mass_scale"), "test")
+    b = Effect("a2", "engine", ("a",), "-", 0.0, 0.0, 5.0, 1e-3, (), put("internal_mass"), "test")
+    st = State()
+    st.engine.mass_scale = 0.0
+    prob = Substitutes(2.0 * np.exp(-T))
+    # each single fit alone found the whole amplitude (2.0); both together would double it
+    x0 = _best_start(prob, [a, b], st, [np.array([2.0, 2.0]), np.array([2.0, 0.0]), np.array([0.0, 2.0])])
+    assert float(x0.sum()) == 2.0
