@@ -102,3 +102,15 @@ def test_excitation_report_flags_a_grasp_only_recording():
     assert not any(e in moved for e in decide.OBJECT_EFFECTS)
     turned = excitation_report(_rec(0.002, 0.4))   # 23 deg
     assert not any(e in turned for e in decide.OBJECT_EFFECTS)
+
+
+def test_an_added_effect_must_beat_the_reproducibility_floor_in_some_group():
+    from tactile_iht.mismatch.analyze import _above_floor
+    floor = {"q": 100.0, "obj": 5.0}
+    before = {"_all": 1000.0, "q": 900.0, "obj": 100.0}
+    # the joints fall by 60 (< 100 of chaos), the object by 3 (< 5): not attributable
+    assert not _above_floor(before, {"_all": 937.0, "q": 840.0, "obj": 97.0}, floor)
+    # the object falls by 6 (> 5): attributable, even though the joints gain less than their floor
+    assert _above_floor(before, {"_all": 934.0, "q": 840.0, "obj": 94.0}, floor)
+    # "_all" is not a group: a large total gain spread under each group's floor does not count
+    assert not _above_floor(before, {"_all": 800.0, "q": 801.0, "obj": 96.0}, floor)

@@ -75,12 +75,17 @@ def _summary(f: FitResult, effects: list[Effect]) -> dict:
             "held_groups_after": f.blocks.get("held_after", {})}
 
 
+def _above_floor(before: dict, after: dict, floor_rss: dict | None) -> bool:
+    """The held-out residual energy fell, in some channel group, by more than what the simulation
+    cannot reproduce of itself there (chaos_floor); True without per-group numbers."""
+    floor_rss = floor_rss or {}
+    return any(before[g] - after[g] > floor_rss.get(g, 0.0) for g in before if g != "_all" and g in after) if before else True
+
+
 def _passes(s: dict, floor_rss: dict | None = None, gain_min: float = HELD_GAIN_MIN) -> bool:
     """The acceptance gates: n_eff-corrected BIC, held-out gain (in some channel group also larger
     than what the simulation cannot reproduce of itself there), interval excluding the no-effect value."""
-    b, a = s.get("held_groups_before", {}), s.get("held_groups_after", {})
-    floor_rss = floor_rss or {}
-    above = any(b[g] - a[g] > floor_rss.get(g, 0.0) for g in b if g != "_all" and g in a) if b else True
+    above = _above_floor(s.get("held_groups_before", {}), s.get("held_groups_after", {}), floor_rss)
     return (s["dbic"] < DBIC_MAX and s["held_gain"] >= gain_min and above
             and all(e["ci_excludes_null"] for e in s["effects"]))
 
@@ -370,8 +375,12 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
             sig_b = sj["effects"][1]["ci_excludes_null"] and _mode_seen(eb, fj.theta[ea.k:])
             gain_b = 1 - fj.held_rss / max(win["held_rss_after"], 1e-300)
             gain_a = 1 - fj.held_rss / max(round_s[other]["held_rss_after"], 1e-300)
-            need_b = add_other < DBIC_MAX and sig_b and gain_b >= HELD_GAIN_MIN
-            need_a = add_name < DBIC_MAX and sig_a and gain_a >= HELD_GAIN_MIN
+            # as for an effect added in a later round (_passes): the held-out residual must also fall,
+            # in some channel group, by more than the simulation's own non-reproducibility there
+            above_b = _above_floor(win["held_groups_after"], sj["held_groups_after"], floor_rss)
+            above_a = _above_floor(round_s[other]["held_groups_after"], sj["held_groups_after"], floor_rss)
+            need_b = add_other < DBIC_MAX and sig_b and gain_b >= HELD_GAIN_MIN and above_b
+            need_a = add_name < DBIC_MAX and sig_a and gain_a >= HELD_GAIN_MIN and above_a
             choice = decide.pair_choice(name, other, need_a, need_b, other_ok)
             progress(f"[mismatch] joint test {name} + {other}: dBIC of adding {other} {add_other:.1f}, of adding "
                      f"{name} {add_name:.1f} -> {choice}")
