@@ -119,10 +119,9 @@ def _best_start(prob: Problem, e: Effect | list[Effect], state: State, starts: l
     return np.asarray(starts[int(np.argmin(rss))], float)
 
 
-def _x0(prob: Problem, e: Effect, state: State | None = None) -> np.ndarray | None:
-    """Starting points where the no-effect value has no gradient, or where the residual has
-    several minima (internal-mass frequency, COM direction: the best of a coarse set)."""
-    state = state or State()
+def _x0(prob: Problem, e: Effect, state: State) -> np.ndarray | None:
+    """Starting points (on top of `state`) where the no-effect value has no gradient, or where the
+    residual has several minima (internal-mass frequency, COM direction: the best of a coarse set)."""
     if e.name == "com_offset":
         starts = [np.zeros(3)] + [s * COM_START_M * np.eye(3)[i] for i in range(3) for s in (1, -1)]
         return _best_start(prob, e, state, starts)
@@ -435,9 +434,13 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
     # of the data may fit because of the object-side effects that cannot be tested here
     named = [e["effect"] for x in res.accepted for e in x["effects"]]
     demote = decide.stand_ins(named, [u["group"] for u in res.unexplained], rep) if has_obj else []
+    weak = decide.weak_object_effects(rep) if has_obj else []
+    cand = {c["effects"][0]["effect"]: c for c in res.candidates}
+
+    def alone(names):   # what the untestable object effects fitted alone gave (round 1)
+        return {w: dict(_estimate(cand[w], BY_NAME[w]), held_gain_alone=cand[w]["held_gain"]) for w in names if w in cand}
+
     if demote:
-        weak = decide.weak_object_effects(rep)
-        cand = {c["effects"][0]["effect"]: c for c in res.candidates}
         keep = []
         for x in res.accepted:
             effs = [e["effect"] for e in x["effects"]]
@@ -445,8 +448,7 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
                 progress(f"[mismatch] {','.join(effs)}: partly explained while the object barely moves -> not named")
                 res.ambiguous.append(dict(x, status="ambiguous", alternatives=effs + [w for w in weak if w not in effs],
                                           estimates={**{n: _estimate(x, BY_NAME[n]) for n in effs},
-                                                     **{w: dict(_estimate(cand[w], BY_NAME[w]), held_gain_alone=cand[w]["held_gain"])
-                                                        for w in weak if w in cand and w not in effs}},
+                                                     **alone(w for w in weak if w not in effs)},
                                           reason="explains the data only partly (residual left in "
                                                  + ", ".join(u["group"] for u in res.unexplained)
                                                  + ") while the object-side effects it can stand in for are not testable here",
@@ -457,15 +459,12 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
     # an ambiguity among stand-ins or object effects, with the object barely moving: the object-side
     # effects this recording cannot test are alternatives too (a 15 mm COM offset along the cylinder
     # came out as "tilt or object_mass")
-    weak = decide.weak_object_effects(rep) if has_obj else []
-    cand = {c["effects"][0]["effect"]: c for c in res.candidates}
     for x in res.ambiguous:
         alts = x.get("alternatives", [])
         extra = decide.untestable_alternatives(alts, rep) if has_obj else []
         if extra:
             x["alternatives"] = alts + extra
-            x.setdefault("estimates", {}).update({w: dict(_estimate(cand[w], BY_NAME[w]), held_gain_alone=cand[w]["held_gain"])
-                                                  for w in extra if w in cand})
+            x.setdefault("estimates", {}).update(alone(extra))
             x["reason"] = x.get("reason", "") + "; the object barely moves, so the object-side effects it cannot test are alternatives too"
             x.setdefault("fix", rep[weak[0]][len(decide.WEAK):])
     named = {e["effect"] for x in res.accepted for e in x["effects"]}

@@ -121,7 +121,6 @@ class Replayer:
             quat = (Rotation.from_quat(rec.obj_quat[fp][:, [1, 2, 3, 0]]).mean().as_quat()[[3, 0, 1, 2]] if still
                     else rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))])   # wxyz; mean: sign-invariant
         reset_data(m, d, q0, pos, quat)
-        self.q0 = q0
         d.ctrl[self.idx.act_hand] = rec.q_cmd[0]
         # contact solver warm start: from holding the first command for PREROLL_S (the recording
         # starts at rest); the replay itself starts from the measured state
