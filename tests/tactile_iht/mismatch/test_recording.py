@@ -101,3 +101,16 @@ def test_an_object_moving_at_the_start_is_warned_about_a_resting_one_is_not():
     assert len(w) == 1 and w[0].startswith("r: the object is moving at 3.0 mm/s") and "settled grasp" in w[0]
     assert validate(_with_object(0.0)) == []
     assert validate(_with_object(0.0002)) == []      # 0.2 mm/s: below the 0.5 mm/s threshold
+
+
+def test_initial_position_uncertainty_is_the_median_noise_and_the_lag_of_a_creeping_object():
+    from tactile_iht.mismatch.recording import initial_position_uncertainty
+    # at rest, 0.1 mm noise: the 50 ms median (13 poses at 240 Hz, t = 0 .. 50 ms) is off by
+    # 1.2533 sigma / sqrt(13) per axis
+    u = initial_position_uncertainty(_with_object(0.0), 0.05)
+    assert float(np.mean(u)) == pytest.approx(1.2533e-4 / np.sqrt(13), rel=0.1)   # sigma from 61 poses: +-5 %
+    # noise-free, creeping at 3 mm/s along x: the median sits at t = 25 ms, 75 um from the first pose
+    u = initial_position_uncertainty(_with_object(0.003, noise=0.0), 0.05)
+    np.testing.assert_allclose(u, [0.003 * 0.025, 0.0, 0.0], atol=1e-9)
+    # no median (a hand moving at the start): the first pose, off by the per-pose noise
+    assert float(np.mean(initial_position_uncertainty(_with_object(0.0), None))) == pytest.approx(1e-4, rel=0.1)

@@ -26,6 +26,7 @@ OBJ_ROT_MIN_RAD = 0.26    # 15 deg
 WEAK = "weakly excited: "  # excitation_report prefix: the effect is fitted, but not trusted as a stand-in
 MAX_GAP_S = 0.25          # a larger hole in a stream is a clock jump or a dropout, not jitter
 START_WINDOW_S = 0.25     # the object's speed at the start: a line fit through its first 0.25 s
+START_SIGMA_FALLBACK_M = 1e-4  # m: mocap noise assumed when the start has fewer than 4 poses
 START_SPEED_MAX = 5e-4    # m/s: a faster object at the start gets a warning (if the fit is 4 se above zero)
 
 
@@ -204,20 +205,48 @@ def excitation_report(rec: Recording) -> dict[str, str]:
     return out
 
 
+def _start_line(rec: Recording, window: float):
+    """Least-squares line through the object's positions in the first `window` seconds:
+    (coefficients (2, 3): value at the first pose and velocity, residuals, design matrix), or None
+    with fewer than 4 samples."""
+    p, t = np.asarray(rec.obj_pos, float), np.asarray(rec.t_pose, float)
+    use = (t <= t[0] + window) & np.all(np.isfinite(p), axis=1)
+    if use.sum() < 4:
+        return None
+    X = np.stack([np.ones(use.sum()), t[use] - t[0]], 1)
+    coef, *_ = np.linalg.lstsq(X, p[use], rcond=None)
+    return coef, p[use] - X @ coef, X
+
+
 def start_speed(rec: Recording, window: float = START_WINDOW_S) -> tuple[float, float]:
     """(m/s, m/s): the object's speed when the recording starts, from a least-squares line through
     its positions in the first `window` seconds, and the standard error of one axis' slope (the
     speed's, once the speed is well above it). Fewer than 4 samples: (0, inf)."""
-    p, t = np.asarray(rec.obj_pos, float), np.asarray(rec.t_pose, float)
-    use = (t <= t[0] + window) & np.all(np.isfinite(p), axis=1)
-    if use.sum() < 4:
+    line = _start_line(rec, window)
+    if line is None:
         return 0.0, float("inf")
-    X = np.stack([np.ones(use.sum()), t[use] - t[0]], 1)
-    coef, *_ = np.linalg.lstsq(X, p[use], rcond=None)
-    r = p[use] - X @ coef
-    s2 = float(np.sum(r ** 2)) / (3 * (use.sum() - 2))
+    coef, r, X = line
+    s2 = float(np.sum(r ** 2)) / (3 * (len(r) - 2))
     se_axis = np.sqrt(s2 * np.linalg.inv(X.T @ X)[1, 1])
     return float(np.linalg.norm(coef[1])), float(se_axis)
+
+
+def initial_position_uncertainty(rec: Recording, median_window: float | None) -> np.ndarray:
+    """(3,) m: per axis, how far the replay's initial object position may be from the true one.
+    The replay takes the median of the poses in the first `median_window` seconds (None: the first
+    pose). Its error is the median's noise (1.2533 sigma / sqrt(n), sigma from the scatter about
+    the start line) and, for an object that is creeping, the lag of a median over a moving object
+    (velocity times the median time after the first pose), added in quadrature."""
+    line = _start_line(rec, START_WINDOW_S)
+    if line is None:
+        return np.full(3, START_SIGMA_FALLBACK_M)
+    coef, r, _ = line
+    sigma = np.sqrt(np.sum(r ** 2, axis=0) / (len(r) - 2))
+    if median_window is None:
+        return sigma
+    t = np.asarray(rec.t_pose, float)
+    first = t <= t[0] + median_window
+    return np.hypot(1.2533 * sigma / np.sqrt(first.sum()), coef[1] * (np.median(t[first]) - t[0]))
 
 
 def object_motion(rec: Recording) -> tuple[float, float]:

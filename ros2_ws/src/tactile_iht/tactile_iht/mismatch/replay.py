@@ -27,7 +27,7 @@ from .. import constants as C
 from ..pd import apply_to_model
 from ..sim.scene import (SceneConfig, SceneIndex, build_spec, gravity_vector, offset_com_in_spec, reset_data,
                          set_body_inertial)
-from .recording import Recording
+from .recording import Recording, initial_position_uncertainty
 
 V0 = 0.02            # rad/s: the tool's Coulomb regularisation velocity
 DORMANT_MASS = 1e-6  # kg
@@ -118,6 +118,7 @@ class Replayer:
         if rec.has_object:
             fp = rec.t_pose <= rec.t_pose[0] + 0.05
             pos = np.median(rec.obj_pos[fp], axis=0) if still else rec.obj_pos[0]
+            self.sigma_pos0 = initial_position_uncertainty(rec, 0.05 if still else None)
             quat = (Rotation.from_quat(rec.obj_quat[fp][:, [1, 2, 3, 0]]).mean().as_quat()[[3, 0, 1, 2]] if still
                     else rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))])   # wxyz; mean: sign-invariant
         reset_data(m, d, q0, pos, quat)
@@ -180,11 +181,7 @@ class Replayer:
         b = np.asarray(p.viscous, float)
         m.actuator_gainprm[self.visc, 0] = b
         m.actuator_biasprm[self.visc, 2] = -b
-        g = gravity_vector(self.cfg.tilt_deg)
-        ax, ay = p.tilt
-        rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
-        ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
-        m.opt.gravity[:] = ry @ rx @ g
+        m.opt.gravity[:] = self.gravity(p)
         if self.rec.has_object:
             if p.pad_friction is not None:
                 m.geom_friction[self.idx.pad_geom, 0] = p.pad_friction
@@ -202,16 +199,25 @@ class Replayer:
                               ipos=self.base.body_ipos[ob] + np.asarray(p.com_offset), data=self._scratch()[1])
         return m
 
-    def perturbed_states(self, n: int, sigma_q: float = 5e-5, sigma_pos: float = 1e-4, seed: int = 0) -> np.ndarray:
-        """(n, nstate) initial states within the measurement noise of the recorded initial state."""
+    def gravity(self, p: EngineParams) -> np.ndarray:
+        """(3,) m/s^2, world frame: the scene's gravity turned by the tilt about world x, then y."""
+        ax, ay = p.tilt
+        rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
+        ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
+        return ry @ rx @ gravity_vector(self.cfg.tilt_deg)
+
+    def perturbed_states(self, n: int, sigma_q: float = 5e-5, seed: int = 0) -> np.ndarray:
+        """(n, nstate) initial states within the uncertainty of the replay's initial state: the
+        object position per axis by `sigma_pos0` (recording.initial_position_uncertainty), the hand
+        joints by sigma_q (rad; an encoder-noise bound. In the benchmark's contact cases the floor
+        is linear in the object perturbation, and the joints' own gives 1-3 % of it)."""
         rng = np.random.default_rng(seed)
-        m = self.base
         out = np.tile(self.state0, (n, 1))
         for i in range(n):
             out[i, 1 + self.idx.qpos_hand] += rng.normal(0, sigma_q, 16)
             if self.rec.has_object:
                 a = 1 + self.idx.obj_qpos
-                out[i, a:a + 3] += rng.normal(0, sigma_pos, 3)
+                out[i, a:a + 3] += rng.normal(0, 1, 3) * self.sigma_pos0
         return out
 
     def run(self, params: list[EngineParams], state0: np.ndarray | None = None) -> list["SimOut"]:
