@@ -56,25 +56,36 @@ CONTACT_LIBRARY = ["actuation_delay", "sensor_delay", "tilt", "object_mass", "co
                    "contact_friction", "taxel_crosstalk", "sensor_hysteresis", "drift", "saturation"]
 
 
-def estimate(a, name: str, truth: dict) -> tuple[float, float] | None:
-    """(estimate, truth) of the effect's main parameter."""
+def estimate(a, name: str, truth: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """(estimate, truth) of the effect's main parameter; a vector for tilt and the COM offset. For a
+    COM offset whose component along gravity the tool reports as not identified, both are the
+    components across gravity (what the tool claims)."""
     e, s = a.state.engine, a.state.sensor
     f = FLEX
+    if name == "com_offset":
+        est, tru = np.asarray(e.com_offset, float), np.asarray(truth.get("c", [0, 0, 0]), float)
+        along = [x["not_identified"] for acc in a.accepted for x in acc["effects"]
+                 if x["effect"] == name and "not_identified" in x]
+        if along:
+            g = np.asarray(along[0]["direction"], float)
+            P = np.eye(3) - np.outer(g, g)
+            est, tru = P @ est, P @ tru
+        return est, tru
+    if name == "tilt":
+        return np.asarray(e.tilt, float), np.array([truth.get("ax", 0.0), truth.get("ay", 0.0)])
     table = {"coulomb": (np.mean(e.coulomb[f]), truth.get("Fc")), "viscous": (np.mean(e.viscous[f]), truth.get("b")),
              "torque_scale": (np.mean(e.torque_scale[f]), truth.get("s")),
              "backlash": (np.mean(s.backlash[f]), truth.get("beta")),
-             "tilt": (float(np.linalg.norm(e.tilt)), float(np.hypot(truth.get("ax", 0), truth.get("ay", 0)))),
              "actuation_delay": (e.act_delay, truth.get("d")), "sensor_delay": (s.sensor_delay, truth.get("d")),
              "taxel_crosstalk": (s.crosstalk, truth.get("c")),
              "saturation": (1 / s.inv_saturation if s.inv_saturation > 0 else np.inf, truth.get("L")),
              "contact_friction": (e.pad_friction or 1.0, truth.get("mu")),
              "sensor_hysteresis": (s.hysteresis, truth.get("h")), "drift": (s.drift, truth.get("rate")),
              "object_mass": (e.mass_scale, truth.get("scale")),
-             "com_offset": (float(np.linalg.norm(e.com_offset)), float(np.linalg.norm(truth.get("c", [0])))),
              "internal_mass": (e.internal_mass, truth.get("m"))}
     if name not in table or table[name][1] is None:
         return None
-    return float(table[name][0]), float(table[name][1])
+    return np.atleast_1d(float(table[name][0])), np.atleast_1d(float(table[name][1]))
 
 
 def cases(quick: bool):
@@ -163,8 +174,8 @@ def main() -> int:
         if kind == "single" and top1 == truth[0]:
             est = estimate(a, top1, eff[top1])
             if est:
-                row["param_est"], row["param_true"] = est
-                row["param_err"] = abs(est[0] - est[1]) / abs(est[1])
+                row["param_est"], row["param_true"] = est[0].tolist(), est[1].tolist()
+                row["param_err"] = float(np.linalg.norm(est[0] - est[1]) / np.linalg.norm(est[1]))
         rows.append(row)
         amb = " ".join("(" + " or ".join(x) + ")" for x in row["ambiguous"])
         print(f"{kind:6s} {scen:7s} {','.join(truth) or 'clean':28s} -> {a.verdict:16s} {','.join(acc) or '-':30s} {amb} "
@@ -201,7 +212,8 @@ def main() -> int:
     print(f"| cases skipped (budget) | {len(rows) - len(done)} | |")
     print("\n| case | truth | verdict | accepted | ambiguous | param est / true | held-out RMS red. | s |\n|---|---|---|---|---|---|---|---|")
     for r in done:
-        pe = f"{r['param_est']:.4g} / {r['param_true']:.4g}" if "param_est" in r else ""
+        pe = (" ".join(f"{x:.4g}" for x in r["param_est"]) + " / " + " ".join(f"{x:.4g}" for x in r["param_true"])
+              if "param_est" in r else "")
         print(f"| {r['kind']} {r['scenario']} | {','.join(r['truth']) or 'clean'} {r.get('params', '')} | {r['verdict']} | "
               f"{','.join(r['accepted']) or '-'} | {'; '.join(' or '.join(x) for x in r.get('ambiguous', [])) or '-'} | {pe} | {100 * r['held_rms_reduction']:.0f} % | {r['runtime_s']:.0f} |")
     print(f"\nresults: {root / 'results.json'}; total {time.time() - t_start:.0f} s")

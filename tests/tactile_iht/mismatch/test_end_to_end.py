@@ -100,3 +100,26 @@ def test_joint_stiffness_outside_the_library_is_unexplained_not_named(tmp_path):
     assert all("line in the joint angle" in x["reason"] for x in a.ambiguous)
     js = write_report(a, tmp_path)
     assert js["verdict"] == "unexplained" and "a line in each joint's angle" in (tmp_path / "report.md").read_text()
+
+
+def test_a_com_offset_along_gravity_is_reported_as_not_identified(tmp_path):
+    """The benchmark's COM x case (seed 807): the grasp turns the object only a few degrees, and
+    gravity in the object frame is mostly along x, so only the COM across gravity can be claimed."""
+    from scipy.spatial.transform import Rotation
+    truth = np.array([0.008, 0.0, 0.0])
+    tr, _ = generate("contact", {"com_offset": {"c": list(truth)}}, 807, 8.0, "excite")
+    ho, _ = generate("contact", {"com_offset": {"c": list(truth)}}, 5807, 5.0, "task")
+    a = analyze(SceneConfig(object=tr.meta["object"]), [tr], [ho], progress=lambda s: None, only=["com_offset"])
+    [e] = a.accepted[0]["effects"]
+    assert e["effect"] == "com_offset"
+    # gravity (world -z) in the object frame, from the recorded poses
+    g = Rotation.from_quat(tr.obj_quat[:, [1, 2, 3, 0]]).inv().apply([0.0, 0.0, -1.0]).mean(axis=0)
+    g /= np.linalg.norm(g)
+    assert abs(g[0]) > 0.9                                        # the truth lies mostly along gravity
+    np.testing.assert_allclose(np.abs(e["not_identified"]["direction"]), np.abs(g), atol=0.01)
+    est = a.state.engine.com_offset
+    assert abs(est @ g) < 1e-6                                     # nothing claimed along gravity
+    across = truth - (truth @ g) * g                               # what the recording can show: 2.7 mm
+    assert np.linalg.norm(est - across) < 0.3 * np.linalg.norm(across)
+    write_report(a, tmp_path)
+    assert "com_offset: not identified:" in (tmp_path / "report.md").read_text()

@@ -5,15 +5,16 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
 from .. import constants as C
 from ..sim.scene import SceneConfig
 from . import decide
-from .fit import FitResult, Problem, fit
+from .fit import FitResult, Problem, fit, held_rss
 from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds, tied
 from .model import Channel, State
 from .recording import Recording, excitation_report, validate
@@ -26,7 +27,8 @@ LATER_GAIN_MIN = 0.10  # a second/third effect must earn more: model-form error 
 Z95 = 1.96
 UNEXPLAINED_RATIO = 1.5  # normalised residual RMS (1 = noise floor) above which a group is "not explained"
 BACKLASH_SWITCH_NM = (0.001, 0.002, 0.004, 0.008)  # side-switch widths profiled (model.backlash_offset)
-COM_START_M = 0.008     # COM offset starts: 0 and +-8 mm along each object axis
+PRUNED = ("tilt",)      # components tested one by one on held-out data (_prune; the COM: _fit_com)
+COM_START_M = 0.008     # COM offset starts: 0 and +-8 mm along each direction across gravity
 INTERNAL_START_HZ = (1.0, 2.0, 4.0, 8.0, 15.0)  # internal-mass frequency starts (and the PSD peak)
 LINE_SHARE_MIN = 0.5     # share of the joint remainder that a line in q explains: a structured remainder
 # (benchmark: joint stiffness 0.93 after backlash was fitted to it, the coulomb+tilt pair 0.74 after
@@ -121,10 +123,7 @@ def _best_start(prob: Problem, e: Effect | list[Effect], state: State, starts: l
 
 def _x0(prob: Problem, e: Effect, state: State) -> np.ndarray | None:
     """Starting points (on top of `state`) where the no-effect value has no gradient, or where the
-    residual has several minima (internal-mass frequency, COM direction: the best of a coarse set)."""
-    if e.name == "com_offset":
-        starts = [np.zeros(3)] + [s * COM_START_M * np.eye(3)[i] for i in range(3) for s in (1, -1)]
-        return _best_start(prob, e, state, starts)
+    residual has several minima (internal-mass frequency: the best of a coarse set)."""
     if e.name == "saturation":
         top = max(float(np.abs(c.rec.field).max()) for c in prob.train if c.rec.has_tactile)
         return np.array([1.0 / top])
@@ -233,7 +232,104 @@ def chaos_floor(prob: Problem, st: State, n: int = 3) -> dict[str, float]:
     return out
 
 
-def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
+def _prune(prob: Problem, e: Effect, state: State, f: FitResult, fixed: np.ndarray | None = None) -> FitResult:
+    """Backward elimination on the held-out recordings, for an effect whose components are
+    separate physical directions (PRUNED): while setting one more component to its no-effect value
+    lowers the held-out residual energy, fix it there and refit the others (kept only if the refit
+    is no worse on held-out data than what it replaces). A direction the training recording barely
+    constrains otherwise takes up what the replay cannot reproduce there: a COM offset of 8 mm
+    across the cylinder was fitted with 6 mm along it, which doubled the held-out joint residual.
+    fixed: parameters already held (fit's mask)."""
+    null = bounds(e)[3]
+    fixed = np.zeros(e.k, bool) if fixed is None else np.asarray(fixed, bool).copy()
+    while (~fixed).sum() > 1:
+        free = [i for i in np.flatnonzero(~fixed) if f.theta[i] != null[i]]
+        trials = []
+        for i in free:
+            th = f.theta.copy()
+            th[i] = null[i]
+            st = state.copy()
+            e.set(st, th)
+            trials.append((i, th, st))
+        if not trials:
+            break
+        prob.simulate(prob.held, [t[2] for t in trials])     # one batch; held_groups reads the cache
+        rss = [held_rss(prob, t[2]) for t in trials]
+        b = int(np.argmin(rss))
+        if not rss[b] < f.held_rss:
+            break
+        mask = fixed.copy()
+        mask[trials[b][0]] = True
+        g = fit(prob, [e], state, trials[b][1], fixed=mask)
+        if not g.held_rss <= f.held_rss:
+            break
+        f, fixed = g, mask
+    return f
+
+
+def gravity_in_object(prob: Problem, state: State) -> tuple[np.ndarray, float]:
+    """Gravity's direction in the object's frame (unit, mean over the training recordings' object
+    poses, under the tilt in `state`) and the 95th percentile of its angle from that mean (deg):
+    how far the object turns relative to gravity."""
+    gs = []
+    for c in prob.train:
+        ok = np.all(np.isfinite(c.rec.obj_quat), axis=1)
+        g = c.rep.gravity(state.engine)
+        gs.append(Rotation.from_quat(c.rec.obj_quat[ok][:, [1, 2, 3, 0]]).inv().apply(g / np.linalg.norm(g)))
+    g = np.concatenate(gs)
+    m = g.mean(axis=0)
+    m /= np.linalg.norm(m)
+    return m, float(np.percentile(np.degrees(np.arccos(np.clip(g @ m, -1.0, 1.0))), 95))
+
+
+def _com_basis(g: np.ndarray) -> np.ndarray:
+    """Columns: two directions across gravity (the first is the object axis most perpendicular to
+    it, with its gravity component removed) and gravity, all in the object frame."""
+    ax = np.eye(3)[int(np.argmin(np.abs(g)))]
+    u1 = ax - (ax @ g) * g
+    u1 /= np.linalg.norm(u1)
+    return np.column_stack([u1, np.cross(g, u1), g])
+
+
+def _fit_com(prob: Problem, e: Effect, state: State, floor_rss: dict | None) -> tuple[FitResult, dict | None]:
+    """The COM offset, fitted across gravity first. A COM shift along gravity changes no gravity
+    torque, so it shows only as far as the object turns relative to gravity; in the contact
+    benchmark the object turns 2-12 deg, and fits from different starts ended anywhere along the
+    gravity line, with training residuals within 1 % (an 8 mm offset mostly along gravity came out
+    as 2.2 mm across it). So: the two components across gravity (best of 0 and +-8 mm along each,
+    then _prune), then the component along gravity, fitted alone with the others held. It is kept
+    (and the components not pruned refitted with it) only if it lowers the held-out residual, in
+    some channel group, by more than the simulation's own non-reproducibility there
+    (_above_floor). Returns the fit in the object frame, and, when the component along gravity
+    was not kept, what is not identified."""
+    g, turn = gravity_in_object(prob, state)
+    B = _com_basis(g)
+    eb = replace(e, params=("across_1", "across_2", "along_gravity"), set=lambda st, th: e.set(st, B @ th))
+    starts = [np.zeros(3)] + [sg * COM_START_M * np.eye(3)[i] for i in range(2) for sg in (1, -1)]
+    plane = np.array([False, False, True])
+    f = fit(prob, [eb], state, _best_start(prob, eb, state, starts), fixed=plane)
+    f = _prune(prob, eb, state, f, plane)
+    f1 = fit(prob, [eb], state, f.theta, fixed=~plane)      # one perturbation per step
+    along = None
+    if f1.held_rss < f.held_rss and _above_floor(f.blocks["held_after"], f1.blocks["held_after"], floor_rss):
+        f = fit(prob, [eb], state, f1.theta, fixed=f.fixed & ~plane)
+    else:
+        along = {"direction": [float(x) for x in g], "frame": "object", "object_turn_deg": turn,
+                 "reason": f"the COM component along gravity (object-frame direction {np.round(g, 3).tolist()}) changes "
+                           f"no gravity torque while the object turns only {turn:.1f} deg relative to gravity "
+                           "(95th percentile): it did not lower the held-out residual beyond the reproducibility "
+                           "floor, so it is left at 0 and only the components across gravity are estimated",
+                 "fix": "record the grasped object in a few hand orientations (tilt the hand by 20-30 deg) so "
+                        "gravity acts along another object axis"}
+    cov = B @ f.cov @ B.T
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    blind = np.isinf(f.se) & ~f.fixed   # fitted components without sensitivity
+    se[np.any(np.abs(B[:, blind]) > 1e-9, axis=1)] = np.inf
+    se[np.diag(cov) <= 0] = np.inf       # an axis only the held components span: no interval
+    return replace(f, theta=B @ f.theta, se=se, cov=cov), along
+
+
+def _fit_candidate(prob: Problem, e: Effect, state: State, floor_rss: dict | None = None) -> dict:
     """One candidate fitted alone on top of `state`: its summary, with the fitted state."""
     t0 = time.time()
     if e.per_joint and e.kind == "engine":
@@ -261,8 +357,15 @@ def _fit_candidate(prob: Problem, e: Effect, state: State) -> dict:
         s = _summary(f, [e])
         s["dbic"] += float(np.log(f.n_eff))   # the profiled width is one more parameter
         s["backlash_switch_nm"] = float(f.state.sensor.backlash_tau)
+    elif e.name == "com_offset":
+        f, along = _fit_com(prob, e, state, floor_rss)
+        s = _summary(f, [e])
+        if along:
+            s["effects"][0]["not_identified"] = along
     else:
         f = fit(prob, [e], state, _x0(prob, e, state))
+        if e.name in PRUNED:
+            f = _prune(prob, e, state, f)
         s = _summary(f, [e])
     s["runtime_s"], s["state"] = time.time() - t0, f.state
     return s
@@ -326,7 +429,7 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
         # release the GIL), the costly per-joint engine effects first; reported in library order
         order = sorted(pool, key=lambda e: (not (e.per_joint and e.kind == "engine"), e.kind != "engine"))
         with ThreadPoolExecutor(max_workers=max(1, min(workers, len(pool)))) as ex:
-            futs = {e.name: ex.submit(_fit_candidate, prob, e, state) for e in order}
+            futs = {e.name: ex.submit(_fit_candidate, prob, e, state, floor_rss) for e in order}
             for e in pool:
                 s = futs[e.name].result()
                 s["round"] = rnd + 1

@@ -113,6 +113,8 @@ class FitResult:
     held_rss: float
     state: State
     blocks: dict = field(default_factory=dict)
+    cov: np.ndarray | None = None   # of theta (n_eff-corrected; zero rows for fixed parameters)
+    fixed: np.ndarray | None = None  # the parameters held at x0
 
     @property
     def held_gain(self) -> float:
@@ -148,7 +150,7 @@ def bounded_step(A: np.ndarray, g: np.ndarray, theta: np.ndarray, lo: np.ndarray
 
 
 def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None = None,
-        max_iter: int = 8) -> FitResult:
+        max_iter: int = 8, fixed: np.ndarray | None = None) -> FitResult:
     """Levenberg-Marquardt (Marquardt scaling) from x0 (default: the no-effect values) on top of
     `base`. A trial step is rolled out alone; the finite-difference Jacobian is computed only at an
     accepted one (its rollout is cached, so only the perturbations are rolled out); steps respect
@@ -157,10 +159,16 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
     predicted to gain, less than FTOL of the residual energy (relative, not in BIC units: n_eff is
     small while the residual is still structured). The loop it replaced retried a rejected step
     twice with the damping x5 from 1e-3, which left the step as it was (three trials moved a
-    Coulomb estimate by 0.2 %), and stopped after 5 steps (a doubled object mass at x1.94)."""
+    Coulomb estimate by 0.2 %), and stopped after 5 steps (a doubled object mass at x1.94).
+    fixed: a mask of parameters held at their x0 value (not fitted, not counted in the BIC; not for
+    per-joint effects)."""
     lo, hi, step, null = (np.concatenate(a) for a in zip(*[bounds(e) for e in effects]))
-    k = len(lo)
     theta = np.clip(null if x0 is None else np.asarray(x0, float), lo, hi)
+    fixed = np.zeros(len(lo), bool) if fixed is None else np.asarray(fixed, bool)
+    if fixed.any() and any(e.per_joint for e in effects):
+        raise ValueError("fixed parameters are not supported for per-joint effects")
+    lo, hi = np.where(fixed, theta, lo), np.where(fixed, theta, hi)
+    k = int((~fixed).sum())
     offs = np.cumsum([0] + [e.k for e in effects])
 
     def state_of(th):
@@ -180,7 +188,8 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
                              if e.kind == "engine" else [c]) for c in cols]))
         else:
             for i in range(e.k):
-                plan.append(([a + i], [(a + i, None)]))
+                if not fixed[a + i]:
+                    plan.append(([a + i], [(a + i, None)]))
 
     def evaluate(th, with_jac):
         """Residual at th, and the Jacobian there if with_jac (one rollout batch)."""
@@ -195,7 +204,7 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
         r, layout = prob.vector(prob.train, [s[0] for s in sims], states[0])
         J = None
         if with_jac:
-            J = np.zeros((len(r), k))
+            J = np.zeros((len(r), len(th)))
             for p, (idx, cols) in enumerate(plan):
                 r2, _ = prob.vector(prob.train, [s[p + 1] for s in sims], states[p + 1])
                 d = r2 - r
@@ -251,7 +260,7 @@ def fit(prob: Problem, effects: list[Effect], base: State, x0: np.ndarray | None
     # held-out
     g0, g1 = held_groups(prob, base), held_groups(prob, st)
     return FitResult(tuple(e.name for e in effects), theta, se, rss0, cur, n, neff, float(dbic), g0["_all"], g1["_all"], st,
-                     blocks={"held_before": g0, "held_after": g1})
+                     blocks={"held_before": g0, "held_after": g1}, cov=cov, fixed=fixed)
 
 
 def held_rss(prob: Problem, st: State) -> float:

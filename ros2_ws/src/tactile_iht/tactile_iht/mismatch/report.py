@@ -94,6 +94,10 @@ def write_report(a: Analysis, out: str | Path, tilt_deg: float = 0.0) -> dict:
                 for p, v in e["params"].items():
                     ci = "n/a" if v["ci95"] is None else f"[{v['ci95'][0]:.4g}, {v['ci95'][1]:.4g}]"
                     L.append(f"| {e['effect']} | {p} | {v['value']:.4g} {e['unit']} | {ci} | {x['dbic']:.0f} | {100 * x['held_gain']:.0f} % |")
+        for x in a.accepted:
+            for e in x["effects"]:
+                if e.get("not_identified"):
+                    L += ["", f"- **{e['effect']}: not identified:** {e['not_identified']['reason']}. Fix: {e['not_identified']['fix']}"]
         L += ["", "Overlay for the simulator: `overlay.yaml` (see docs/mismatch.md for where sim_node/training apply it).", ""]
     if a.ambiguous:
         L += ["## Found but not nameable from this data (not in the overlay)", ""]
