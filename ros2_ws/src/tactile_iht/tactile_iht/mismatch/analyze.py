@@ -13,6 +13,7 @@ from threadpoolctl import threadpool_limits
 
 from .. import constants as C
 from ..sim.scene import SceneConfig
+from ..transforms import wxyz_to_xyzw
 from . import decide
 from .fit import FitResult, Problem, fit, held_rss
 from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds, tied
@@ -275,7 +276,7 @@ def gravity_in_object(prob: Problem, state: State) -> tuple[np.ndarray, float]:
     for c in prob.train:
         ok = np.all(np.isfinite(c.rec.obj_quat), axis=1)
         g = c.rep.gravity(state.engine)
-        gs.append(Rotation.from_quat(c.rec.obj_quat[ok][:, [1, 2, 3, 0]]).inv().apply(g / np.linalg.norm(g)))
+        gs.append(Rotation.from_quat(wxyz_to_xyzw(c.rec.obj_quat[ok])).inv().apply(g / np.linalg.norm(g)))
     g = np.concatenate(gs)
     m = g.mean(axis=0)
     m /= np.linalg.norm(m)

@@ -16,6 +16,7 @@ from .. import constants as C
 from ..tactile.field_model import FieldModel
 from ..tactile.pointcloud import sample_object_cloud
 from ..tactile.skin import SkinConfig, SkinModel
+from ..transforms import wxyz_to_xyzw
 from .replay import EngineParams, Replayer, SimOut
 
 TAU0 = 0.002    # N*m: smoothing of the backlash side switch
@@ -87,7 +88,7 @@ class Channel:
         t = self.rec.t_tac
         k = np.clip(np.searchsorted(sim.t, t), 0, len(sim.t) - 1)
         quat = sim.obj_quat[k]
-        rots = Rotation.from_quat(quat[:, [1, 2, 3, 0]]).as_matrix()
+        rots = Rotation.from_quat(wxyz_to_xyzw(quat)).as_matrix()
         n = len(t)
         S = self.skin.continuous(sim.obj_pos[k], rots, np.tile(self.rep.pad_pos, (n, 1)),
                                  np.tile(self.rep.pad_rot, (n, 1, 1)), sim.obj_linvel[k],
@@ -132,7 +133,7 @@ class Channel:
         rec = self.rec
         r = {"q": np.nan_to_num(rec.q - pred["q"])}
         if rec.has_object:
-            rot = Rotation.from_quat(rec.obj_quat[:, [1, 2, 3, 0]]) * Rotation.from_quat(pred["obj_quat"][:, [1, 2, 3, 0]]).inv()
+            rot = Rotation.from_quat(wxyz_to_xyzw(rec.obj_quat)) * Rotation.from_quat(wxyz_to_xyzw(pred["obj_quat"])).inv()
             r["obj"] = np.column_stack([rec.obj_pos - pred["obj_pos"], rot.as_rotvec()])
         if rec.has_tactile:
             r["tac"] = rec.field.reshape(len(rec.field), -1) - pred["tac"]

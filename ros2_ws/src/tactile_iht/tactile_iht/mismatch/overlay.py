@@ -19,8 +19,9 @@ import numpy as np
 import yaml
 
 from .. import constants as C
-from ..sim.scene import SceneConfig, SceneIndex, build_model, gravity_vector, set_body_inertial
+from ..sim.scene import SceneConfig, SceneIndex, build_model, set_body_inertial
 from .model import TAU0, State, backlash_offset, crosstalk_kernel
+from .replay import tilted_gravity
 
 VERSION = 1
 
@@ -38,11 +39,8 @@ def overlay_from_state(st: State, accepted: list[str], tilt_deg: float = 0.0) ->
     if "viscous" in accepted:
         ov["engine"]["damping_add"] = {J[i]: float(v) for i, v in enumerate(e.viscous) if v > 1e-4}
     if "tilt" in accepted:
-        ax, ay = e.tilt
-        rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
-        ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
-        ov["engine"]["gravity"] = (ry @ rx @ gravity_vector(tilt_deg)).tolist()
-        ov["engine"]["tilt_rad"] = [float(ax), float(ay)]
+        ov["engine"]["gravity"] = tilted_gravity(tilt_deg, e.tilt).tolist()
+        ov["engine"]["tilt_rad"] = [float(x) for x in e.tilt]
     if "object_mass" in accepted:
         ov["object"]["mass_scale"] = float(e.mass_scale)
     if "com_offset" in accepted:

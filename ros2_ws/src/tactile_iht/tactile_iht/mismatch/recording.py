@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import constants as C
+from ..transforms import wxyz_to_xyzw
 
 MIN_DURATION_S = 4.0
 # the object must move this much relative to the (fixed) hand for object-side effects to be
@@ -258,6 +259,6 @@ def object_motion(rec: Recording) -> tuple[float, float]:
         return 0.0, 0.0
     p, qu = p[ok], np.asarray(rec.obj_quat, float)[ok]
     disp = float(np.percentile(np.linalg.norm(p - np.median(p, axis=0), axis=1), 95))
-    R = Rotation.from_quat(qu[:, [1, 2, 3, 0]])
+    R = Rotation.from_quat(wxyz_to_xyzw(qu))
     rot = float(np.percentile((R * R.mean().inv()).magnitude(), 95))
     return disp, rot

@@ -27,6 +27,7 @@ from .. import constants as C
 from ..pd import apply_to_model
 from ..sim.scene import (SceneConfig, SceneIndex, build_spec, gravity_vector, offset_com_in_spec, reset_data,
                          set_body_inertial)
+from ..transforms import wxyz_to_xyzw, xyzw_to_wxyz
 from .recording import Recording, initial_position_uncertainty
 
 V0 = 0.02            # rad/s: the tool's Coulomb regularisation velocity
@@ -87,6 +88,15 @@ def tool_model(cfg: SceneConfig) -> mujoco.MjModel:
     return model
 
 
+def tilted_gravity(tilt_deg: float, tilt) -> np.ndarray:
+    """(3,) m/s^2, world frame: the scene's gravity (scene.gravity_vector) turned by the tilt effect's
+    (about world x, about world y) rad, x first. The replay and the overlay both use it."""
+    ax, ay = tilt
+    rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
+    ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
+    return ry @ rx @ gravity_vector(tilt_deg)
+
+
 class Replayer:
     """Replays one recording. `run([EngineParams, ...])` -> list of SimOut on the physics grid
     (nthread rollout threads per call; callable from several threads at once)."""
@@ -119,7 +129,7 @@ class Replayer:
             fp = rec.t_pose <= rec.t_pose[0] + 0.05
             pos = np.median(rec.obj_pos[fp], axis=0) if still else rec.obj_pos[0]
             self.sigma_pos0 = initial_position_uncertainty(rec, 0.05 if still else None)
-            quat = (Rotation.from_quat(rec.obj_quat[fp][:, [1, 2, 3, 0]]).mean().as_quat()[[3, 0, 1, 2]] if still
+            quat = (xyzw_to_wxyz(Rotation.from_quat(wxyz_to_xyzw(rec.obj_quat[fp])).mean().as_quat()) if still
                     else rec.obj_quat[np.argmin(np.abs(rec.t_pose - self.t0))])   # wxyz; mean: sign-invariant
         reset_data(m, d, q0, pos, quat)
         d.ctrl[self.idx.act_hand] = rec.q_cmd[0]
@@ -200,11 +210,7 @@ class Replayer:
         return m
 
     def gravity(self, p: EngineParams) -> np.ndarray:
-        """(3,) m/s^2, world frame: the scene's gravity turned by the tilt about world x, then y."""
-        ax, ay = p.tilt
-        rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
-        ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
-        return ry @ rx @ gravity_vector(self.cfg.tilt_deg)
+        return tilted_gravity(self.cfg.tilt_deg, p.tilt)
 
     def perturbed_states(self, n: int, sigma_q: float = 5e-5, seed: int = 0) -> np.ndarray:
         """(n, nstate) initial states within the uncertainty of the replay's initial state: the
