@@ -20,7 +20,7 @@ import numpy as np
 from tactile_iht import constants as C
 from tactile_iht.sim.batch import BatchSim
 from tactile_iht.sim.grasp import scripted_grasp
-from tactile_iht.sim.objects import TRAIN_SCALES
+from tactile_iht.sim.objects import TRAIN_SHAPES
 from tactile_iht.sim.scene import SceneConfig, build_model
 from tactile_iht.tactile.pointcloud import sample_object_cloud
 from tactile_iht.tactile.skin import SkinModel
@@ -31,7 +31,7 @@ def make_envs(n: int, seed: int):
     rng = np.random.default_rng(seed)
     models, states, clouds, areas = [], [], [], []
     for i in range(n):
-        cfg = SceneConfig(object="cylinder_train", scale=TRAIN_SCALES[i % len(TRAIN_SCALES)],
+        cfg = SceneConfig(object="cylinder_train", scale=TRAIN_SHAPES[i % len(TRAIN_SHAPES)][0], length_scale=TRAIN_SHAPES[i % len(TRAIN_SHAPES)][1],
                           object_mass=float(rng.uniform(0.1, 0.35)), friction=float(rng.uniform(0.5, 1.5)))
         m = build_model(cfg)
         d = mujoco.MjData(m)

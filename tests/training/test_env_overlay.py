@@ -39,7 +39,8 @@ def test_overlay_none_builds_exactly_the_plain_models():
     env = IHTEnv(EnvConfig(num_envs=2, tactile=False, seed=3))
     assert env.cfg.overlay is None and env.overlay is None
     for i, m in enumerate(env.sim.models):
-        ref = build_model(SceneConfig(object="cylinder_train", scale=float(env.scale[i]), object_mass=float(env.mass[i]),
+        ref = build_model(SceneConfig(object="cylinder_train", scale=float(env.scale[i, 0]),
+                                      length_scale=float(env.scale[i, 1]), object_mass=float(env.mass[i]),
                                       com_offset=tuple(env.com[i]), friction=float(env.friction[i])))
         cylinders_to_capsules(ref)
         a, b = model_arrays(m), model_arrays(ref)
@@ -72,7 +73,7 @@ def test_every_env_model_carries_the_overlay_and_reset_gains_compose(tmp_path):
     env = IHTEnv(EnvConfig(num_envs=n, tactile=False, seed=seed, randomization=rnd, overlay=write(tmp_path, OV)))
     # the masses the env draws at creation (scale jitter first, then mass), by hand
     rng = np.random.default_rng(seed)
-    rng.uniform(-rnd.scale_jitter, rnd.scale_jitter, n)
+    rng.uniform(-rnd.scale_jitter, rnd.scale_jitter, (n, 2))
     drawn = rng.uniform(*rnd.mass_range, n)
     ix = env.sim.idx
     a2, d2 = ix.act_hand[2], ix.dof_hand[2]
@@ -101,7 +102,7 @@ def test_every_env_model_carries_the_overlay_and_reset_gains_compose(tmp_path):
         np.testing.assert_allclose(m.actuator_gainprm[ix.act_hand, 0], kp)
         np.testing.assert_allclose(m.actuator_biasprm[ix.act_hand, 1:3], np.stack([-kp, -kd], 1))
         np.testing.assert_allclose(m.actuator_forcerange[ix.act_hand], np.stack([-tmax, tmax], 1))
-    np.testing.assert_allclose(obs["priv"][:, 4], 1.5 * drawn)   # privileged mass = the simulated one
+    np.testing.assert_allclose(obs["priv"][:, 5], 1.5 * drawn)   # privileged mass = the simulated one
     plain.close()
     env.close()
 

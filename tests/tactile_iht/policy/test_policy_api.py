@@ -150,3 +150,29 @@ def test_runtime_steps_and_checks(tmp_path):
         rt.check_compatible(list(reversed(C.JOINT_NAMES)))
     with pytest.raises(ValueError, match="q_measured"):
         rt.reset(np.zeros(15), np.zeros((16, 3)))
+
+
+def test_long_context_rows_are_strided_ages():
+    """long_history 4 every 10 steps before the recent 30: after pushing rows numbered 1..50 (q of
+    joint 0 = the row's number), the long rows are rows 20, 30, 40, 50 and the recent ones 21..50."""
+    spec = PolicySpec(long_history=4, long_stride=10)
+    assert spec.seq_len == 34 and spec.buffer_len == 31
+    b = ObservationBuilder(spec, 1)
+    tgt, tac = np.zeros((1, 16)), np.zeros((1, 16, 3))
+    q = np.zeros((1, 16))
+    b.reset(q, tgt, tac)
+    for k in range(1, 51):
+        q[0, 0] = k
+        b.push(q, tgt, tac)
+    slot = int(np.flatnonzero(np.asarray(spec.policy_from_can) == 0)[0])   # joint 0's policy slot
+    rows = b.proprio_history()[0, :, slot]
+    assert rows[:4].tolist() == [20, 30, 40, 50] and rows[4:].tolist() == list(range(21, 51))
+    assert b.tactile_history().shape == (1, 34, 48)
+
+
+def test_old_observation_spec_is_refused():
+    d = PolicySpec().to_dict()
+    d["version"] = 1
+    del d["long_history"], d["long_stride"]
+    with pytest.raises(ValueError, match="version 1 is not supported.*displacement from the start"):
+        PolicySpec.from_dict(d)

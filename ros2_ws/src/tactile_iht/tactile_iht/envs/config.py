@@ -94,6 +94,17 @@ class RewardConfig:
     below the task term."""
     drop_terminal: float = -500.0
     """Once, on a drop (rl_feasibility: without it all-negative steps pay the agent to drop)."""
+    overshoot: float = -300.0
+    """x max(displacement - goal displacement, 0), m: not in the paper. The paper's -700 d^2 costs
+    0.28 per step at 2 cm past the goal while the +10 goal bonus still pays there, so nothing held
+    the object at the goal (policy_audit: 11 of 14 goals >= 6 cm overshot and dropped); at -300, 2 cm
+    past costs 6 per step."""
+    speed: float = -100.0
+    """x max(|v_object| - speed_max, 0), m/s: not in the paper (Penspin's over-speed penalty is the
+    model). The shipped teacher pushed in 10-16 cm/s bursts; 10 cm/s now costs 8 per step."""
+    speed_max: float = 0.02
+    """m/s: object speed free of r_speed. The paper's real-robot averages are 0.03-0.33 cm/s over
+    120 s; the simulated gait moves in strokes, so the bound sits ~6x above the fastest average."""
 
 
 @dataclass
@@ -112,10 +123,18 @@ class EnvConfig:
     """Tactile modality of the skin model."""
     tactile: bool = True
     """Compute the skin model (stage 2 and evaluation); the teacher does not need it."""
+    long_history: int = 0
+    """Student long-context rows in obs["proprio_hist"/"tactile_hist"] before the recent 30 (PolicySpec)."""
+    long_stride: int = 1
+    """Control steps between long-context rows."""
     n_points: int = 500
     """Object surface points for the skin model."""
     goal_range: tuple[float, float] = (0.03, 0.10)
-    """Goal x in the pad frame ~ U(range), m (the release's "positive" direction)."""
+    """Goal displacement along pad x from the episode's start ~ U(range), m (the release drew an
+    absolute x ~ U(0.03, 0.10), which put 74 % of goals past the pad edge), capped by goal_max_x."""
+    goal_max_x: float = 0.04
+    """m: a goal never moves the object's centre of mass past this pad x, so the object stays
+    supported by the pad (its edge is at 4.82 cm)."""
     drop_z: float = -0.04
     """Terminate when the object origin is this far below the pad surface, m."""
     max_offaxis: float = 0.10
@@ -161,6 +180,8 @@ class EnvConfig:
         lo, hi = self.goal_range
         if not (-0.2 <= lo <= hi <= 0.2):
             raise ValueError(f"goal_range must satisfy -0.2 <= low <= high <= 0.2 m, got {self.goal_range}")
+        if not (-0.05 <= self.goal_max_x <= 0.2):
+            raise ValueError(f"goal_max_x must be in [-0.05, 0.2] m, got {self.goal_max_x}")
         if self.nthread < 1:
             raise ValueError(f"nthread must be >= 1, got {self.nthread}")
         if self.backend not in BACKENDS:

@@ -4,11 +4,16 @@
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(action)   # action (N, 16) policy order, [-1, 1]
 
-obs is a dict: "obs" (N, 99) actor obs, "priv" (N, 38) privileged vector, "proprio_hist"
+obs is a dict: "obs" (N, 99) actor obs, "priv" (N, 42) privileged vector (PRIV_LAYOUT), "proprio_hist"
 (N, 30, 32), "tactile_hist" (N, 30, 48) (zeros when cfg.tactile is False), all raw (networks
 normalize). One step = one 20 Hz control period = 15 physics steps of 1/300 s with the deployed PD
 law inside each (position actuators; tactile_iht.pd). Targets integrate exactly as deployed
 (PolicySpec.next_target), and the observation comes from the shared ObservationBuilder.
+
+The task (docs/training.md, "Task"): each episode draws a goal *displacement* along the pad's x
+axis from the object's start, capped so that the goal lies on the pad (EnvConfig.goal_max_x); the
+actor sees it as goal minus start, (d, 0, 0), and the reward holds the object there (overshoot and
+speed terms on top of the paper's).
 
 Termination (a drop) and truncation (the 20 s limit) are separate. Envs that finish are reset
 inside `step`; the observation they ended on is in info["final_obs"] (same dict, rows of the done
@@ -35,7 +40,14 @@ from .config import Box, EnvConfig
 from .grasps import GraspCache
 from .rewards import finger_forces, reward_terms, total_reward
 
-PRIV_DIM = 38
+# The teacher's privileged vector, in order: (name, size). Positions are the object's centre of
+# mass in the pad frame (the true COM of every object, test objects included); "shape" is the
+# (radius, length) scale relative to the 0.02944 x 0.27 m training cylinder.
+PRIV_LAYOUT = (("com_pos", 3), ("shape", 2), ("mass", 1), ("friction", 1), ("com_local", 3), ("end_1", 3),
+               ("end_2", 3), ("finger_force", 4), ("quat", 4), ("angvel", 3), ("fingertips", 12),
+               ("com_disp", 3))
+PRIV_DIM = sum(k for _, k in PRIV_LAYOUT)
+TRAIN_RADIUS, TRAIN_HALF_LENGTH = 0.02944, 0.135
 
 
 def cylinders_to_capsules(model) -> None:
@@ -58,23 +70,28 @@ class IHTEnv:
         r = cfg.randomization
         rand_obj = r.enabled and cfg.object == "cylinder_train"
         self.cache = GraspCache.load(cfg.object, cfg.grasp_dir)
-        nominal = np.array([obj.scales[i % len(obj.scales)] for i in range(n)])
-        jit = self.rng.uniform(-r.scale_jitter, r.scale_jitter, n) if rand_obj else np.zeros(n)
-        self.scale = nominal + jit
-        self.mass = self.rng.uniform(*r.mass_range, n) if rand_obj else np.full(n, obj.mass)
-        self.com = self.rng.uniform(-r.com_range, r.com_range, (n, 3)) if rand_obj else np.zeros((n, 3))
+        nominal = np.array([obj.shapes[i % len(obj.shapes)] for i in range(n)], dtype=np.float64)   # (n, 2)
+        jit = self.rng.uniform(-r.scale_jitter, r.scale_jitter, (n, 2)) if rand_obj else np.zeros((n, 2))
+        self.scale = nominal + jit          # (n, 2) scene scales: radius, length
+        mass = self.rng.uniform(*r.mass_range, n) if rand_obj else None
+        com = self.rng.uniform(-r.com_range, r.com_range, (n, 3)) if rand_obj else np.zeros((n, 3))
         self.friction = self.rng.uniform(*r.friction_range, n) if r.enabled else np.ones(n)
-        self.cache_idx = np.array([self.cache.nearest_scale(s) for s in nominal])
+        self.cache_idx = np.array([self.cache.nearest_shape(*s) for s in nominal])
         self.overlay = self._torque_scale = self._backlash = self._jhist = None
         build = build_model
         if cfg.overlay is not None:
             build = self._load_overlay(cfg.overlay)
-        models = [build(SceneConfig(object=cfg.object, scale=float(self.scale[i]),
-                                    object_mass=float(self.mass[i]) if rand_obj else None,
-                                    com_offset=tuple(self.com[i]), friction=float(self.friction[i]),
+        models = [build(SceneConfig(object=cfg.object, scale=float(self.scale[i, 0]),
+                                    length_scale=float(self.scale[i, 1]),
+                                    object_mass=float(mass[i]) if mass is not None else None,
+                                    com_offset=tuple(com[i]), friction=float(self.friction[i]),
                                     tilt_deg=cfg.tilt_deg)) for i in range(n)]
-        if self.overlay is not None:
-            self._overlay_privileged()
+        # Privileged mass and COM are read from the compiled models, so they are the truth for
+        # every object (the test objects' COM sits off their origin) and include any overlay.
+        ob = models[0].body("object").id
+        self.mass = np.array([m.body_subtreemass[ob] for m in models])
+        self.com = np.array([m.body_ipos[ob] for m in models])    # (n, 3) object frame, m
+        self.shape = self.scale * np.array([obj.rest_height / TRAIN_RADIUS, obj.half_length / TRAIN_HALF_LENGTH])
         if cfg.capsules:
             for m in models:
                 cylinders_to_capsules(m)
@@ -83,8 +100,9 @@ class IHTEnv:
             self.sim = WarpBatchSim(models, seed=cfg.seed, device=cfg.warp_device or None)
         else:
             self.sim = BatchSim(models, nthread=cfg.nthread, seed=cfg.seed)
-        self.length = 2 * obj.half_length * self.scale
-        self.spec = PolicySpec(modality=cfg.modality, kind="teacher", priv_dim=PRIV_DIM)
+        self.length = 2 * obj.half_length * self.scale[:, 1]
+        self.spec = PolicySpec(modality=cfg.modality, kind="teacher", priv_dim=PRIV_DIM,
+                               long_history=cfg.long_history, long_stride=cfg.long_stride)
         self.builder = ObservationBuilder(self.spec, n)
         self.skin = None
         if cfg.tactile:
@@ -100,19 +118,22 @@ class IHTEnv:
         self.joint_bias = np.zeros((n, C.NUM_JOINTS))
         self.action_bias = np.zeros((n, C.NUM_JOINTS))
         self.push = np.zeros((n, 3))
-        self.goal = np.tile(np.asarray(DEFAULT_GOAL), (n, 1))
+        self.goal = np.tile(np.asarray(DEFAULT_GOAL), (n, 1))   # absolute, pad frame (the reward's)
+        self.goal_disp = np.full(n, DEFAULT_GOAL[0])            # along pad x from the start (the actor's)
         self.t = np.zeros(n, np.int64)
         self.start_x = np.zeros(n)
+        self.start_com = np.zeros((n, 3))
         self.ep_return = np.zeros(n)
         self.ep_max_x = np.zeros(n)
+        self.ep_max_speed = np.zeros(n)
         self.ep_reached = np.zeros(n, bool)
         self.ep_first_reach = np.full(n, -1, np.int64)
         self.obj_body = self.sim.idx.obj_body
         lo, hi = self.spec.limits()
         self.observation_space = {"obs": Box(-np.inf, np.inf, (n, self.spec.obs_dim)),
                                   "priv": Box(-np.inf, np.inf, (n, PRIV_DIM)),
-                                  "proprio_hist": Box(-np.inf, np.inf, (n, self.spec.history, 32)),
-                                  "tactile_hist": Box(-1.0, 1.0, (n, self.spec.history, 48))}
+                                  "proprio_hist": Box(-np.inf, np.inf, (n, self.spec.seq_len, 32)),
+                                  "tactile_hist": Box(-1.0, 1.0, (n, self.spec.seq_len, 48))}
         self.action_space = Box(-1.0, 1.0, (n, C.NUM_JOINTS))
 
     # ------------------------------------------------------------------------------------------
@@ -143,14 +164,6 @@ class IHTEnv:
                           "training env does not model; ignored here (sim_node applies them)", stacklevel=3)
         return lambda scfg: build_overlay_model(scfg, ov)
 
-    def _overlay_privileged(self) -> None:
-        """After the models are built: the privileged mass and COM describe the overlaid object."""
-        obj = self.overlay.get("object") or {}
-        if "mass_scale" in obj:
-            self.mass = self.mass * float(obj["mass_scale"])
-        if "com_offset" in obj:
-            self.com = self.com + np.asarray(obj["com_offset"], dtype=np.float64)
-
     def _sense_joints(self, ids) -> None:
         """Overlay only: push the sensed joint angles (backlash applied) into the history; at a
         reset (ids given) the env's whole history becomes its start pose."""
@@ -172,7 +185,7 @@ class IHTEnv:
         return (1.0 - w) * self._jhist[k][ids] + w * self._jhist[k + 1][ids]
 
     def _pad_frame(self):
-        """Object position (N, 3), rotation (N, 3, 3) and velocities in the pad frame."""
+        """Object origin position (N, 3), rotation (N, 3, 3) and velocities in the pad frame."""
         s = self.sim
         rt = np.swapaxes(s.pad_rot, 1, 2)
         pos = np.einsum("nij,nj->ni", rt, s.obj_pos - s.pad_pos)
@@ -180,6 +193,20 @@ class IHTEnv:
         lin = np.einsum("nij,nj->ni", rt, s.obj_linvel)
         ang = np.einsum("nij,nj->ni", rt, s.obj_angvel)
         return pos, rot, lin, ang
+
+    def _com_pad(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """(N, 3) the object's centre of mass in the pad frame, from _pad_frame's pos and rot."""
+        return pos + np.einsum("nij,nj->ni", rot, self.com)
+
+    def _draw_goals(self, ids: np.ndarray, start_pos: np.ndarray, start_com: np.ndarray) -> None:
+        """Goal displacement d ~ U(goal_range) along pad x, capped so that the centre of mass ends
+        within goal_max_x (on the pad); never below goal_range's low end. start_pos (origin) and
+        start_com: (k, 3) pad frame, m."""
+        lo, hi = self.cfg.goal_range
+        hi = np.clip(np.minimum(hi, self.cfg.goal_max_x - start_com[:, 0]), lo, None)
+        d = self.rng.uniform(lo, hi)
+        self.goal_disp[ids] = d
+        self.goal[ids] = start_pos + d[:, None] * np.array([1.0, 0.0, 0.0])
 
     def _tactile_hook(self, ids: np.ndarray, rng: np.random.Generator) -> None:
         s = self.sim
@@ -216,7 +243,10 @@ class IHTEnv:
         self.joint_bias[ids] = self.rng.normal(0, r.joint_noise_bias, (n, 16)) if r.enabled else 0.0
         self.action_bias[ids] = self.rng.normal(0, r.action_noise_bias, (n, 16)) if r.enabled else 0.0
         self.push[ids] = 0.0
-        self.goal[ids, 0] = self.rng.uniform(*self.cfg.goal_range, n)
+        pos, rot, _, _ = self._pad_frame()
+        self.start_x[ids] = pos[ids, 0]
+        self.start_com[ids] = self._com_pad(pos, rot)[ids]
+        self._draw_goals(ids, pos[ids], self.start_com[ids])
         self.q_init[ids] = self.sim.q[ids]
         if self._jhist is not None:
             self._sense_joints(ids)
@@ -224,14 +254,19 @@ class IHTEnv:
             self.skin.resample_noise(ids)
             self._tactile_hook(ids, self.rng)
         self.q_obs[ids] = self._noisy_q(ids)
-        self.builder.reset(self.q_obs[ids], self.target[ids], self.tactile[ids], goal=self.goal[ids], env_ids=ids)
-        pos = self._pad_frame()[0]
-        self.start_x[ids] = pos[ids, 0]
+        self.builder.reset(self.q_obs[ids], self.target[ids], self.tactile[ids], goal=self.goal_obs(ids), env_ids=ids)
         self.ep_max_x[ids] = 0.0
+        self.ep_max_speed[ids] = 0.0
         self.t[ids] = 0
         self.ep_return[ids] = 0.0
         self.ep_reached[ids] = False
         self.ep_first_reach[ids] = -1
+
+    def goal_obs(self, ids) -> np.ndarray:
+        """(k, 3) the goal as the actor sees it: goal minus start, (d, 0, 0), pad frame, m."""
+        g = np.zeros((len(ids), 3))
+        g[:, 0] = self.goal_disp[ids]
+        return g
 
     def _obs(self) -> dict:
         pos, rot, _, ang = self._pad_frame()
@@ -241,8 +276,10 @@ class IHTEnv:
         half = 0.5 * self.length[:, None] * axis
         tips = np.einsum("nij,nkj->nki", rt, s.tip_pos - s.pad_pos[:, None]).reshape(self.n, 12)
         quat = np.array([mat_to_quat(R) for R in rot])
-        priv = np.concatenate([pos, self.scale[:, None], self.mass[:, None], self.friction[:, None], self.com,
-                               pos - half, pos + half, finger_forces(s.tau), quat, ang, tips], axis=1)
+        com = self._com_pad(pos, rot)
+        priv = np.concatenate([com, self.shape, self.mass[:, None], self.friction[:, None], self.com,
+                               pos - half, pos + half, finger_forces(s.tau), quat, ang, tips,
+                               com - self.start_com], axis=1)
         return {"obs": self.builder.actor_obs(), "priv": priv.astype(np.float32),
                 "proprio_hist": self.builder.proprio_history(), "tactile_hist": self.builder.tactile_history()}
 
@@ -285,12 +322,13 @@ class IHTEnv:
         c = self.cfg
         dropped = (pos[:, 2] < c.drop_z) | (np.abs(pos[:, 1]) > c.max_offaxis) | (np.abs(pos[:, 0]) > c.max_x)
         truncated = (self.t >= c.episode_steps) & ~dropped
+        disp = pos[:, 0] - self.start_x
         terms = reward_terms(pos, axis, self.length, self.goal, self.sim.q, self.q_init, self.sim.qd, self.sim.tau,
-                             dropped, c.reward)
+                             dropped, c.reward, disp=disp, goal_disp=self.goal_disp, linvel=lin)
         reward = total_reward(terms, c.reward)
         self.ep_return += reward
-        disp = pos[:, 0] - self.start_x
         self.ep_max_x = np.maximum(self.ep_max_x, disp)
+        self.ep_max_speed = np.maximum(self.ep_max_speed, np.linalg.norm(lin, axis=1))
         reached = terms["r_goal"] > 0
         self.ep_first_reach[reached & ~self.ep_reached] = self.t[reached & ~self.ep_reached]
         self.ep_reached |= reached
@@ -306,7 +344,9 @@ class IHTEnv:
                                "max_disp": self.ep_max_x[ids].copy(), "reached": self.ep_reached[ids].copy(),
                                "first_reach": self.ep_first_reach[ids].copy(),
                                "goal_dist": info["goal_dist"][ids].copy(),
-                               "goal_disp": self.goal[ids, 0] - self.start_x[ids]}
+                               "goal_disp": self.goal_disp[ids].copy(),
+                               "overshoot": np.maximum(self.ep_max_x[ids] - self.goal_disp[ids], 0.0),
+                               "max_speed": self.ep_max_speed[ids].copy()}
             self._reset_envs(ids)
             obs = self._obs()
         return obs, reward, dropped, truncated, info

@@ -140,9 +140,10 @@ def load_checkpoint(path: str | os.PathLike, expect_kind: str | None = None) -> 
         net = NetworkConfig.from_dict(raw["network"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: invalid policy spec or network config: {e}") from None
-    if net.obs_dim != spec.obs_dim or net.z_dim != spec.extrinsics_dim or net.history != spec.history:
-        raise CheckpointError(f"{path}: network config (obs {net.obs_dim}, z {net.z_dim}, history {net.history}) does "
-                              f"not match its spec (obs {spec.obs_dim}, z {spec.extrinsics_dim}, history {spec.history})")
+    n_ctx, s_ctx = (net.history, net.long_history, net.long_stride), (spec.history, spec.long_history, spec.long_stride)
+    if net.obs_dim != spec.obs_dim or net.z_dim != spec.extrinsics_dim or (kind == "student" and n_ctx != s_ctx):
+        raise CheckpointError(f"{path}: network config (obs {net.obs_dim}, z {net.z_dim}, history/long/stride {n_ctx}) "
+                              f"does not match its spec (obs {spec.obs_dim}, z {spec.extrinsics_dim}, {s_ctx})")
     sim = raw["sim"]
     if abs(float(sim.get("control_hz", -1)) - spec.control_hz) > 1e-9:
         raise CheckpointError(f"{path}: sim control rate {sim.get('control_hz')} Hz differs from the spec's {spec.control_hz} Hz")

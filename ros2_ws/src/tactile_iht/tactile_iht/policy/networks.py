@@ -5,8 +5,11 @@
   state-independent log-std. Trained in stage 1, frozen in stage 2.
 - :class:`Teacher`: privileged encoder MLP priv -> 256 -> 128 -> 8 + tanh gives z; + ControlPolicy.
 - :class:`StudentEncoder`: per-step token = normalized proprio (32) + tactile (48) -> Linear(80, 32)
-  + ReLU, a learnable CLS token, sinusoidal positions, a 2-layer 2-head width-32 transformer
+  + ReLU, a learnable CLS token, sinusoidal positions of each token's age in control steps plus a
+  learned segment embedding (long context / recent), a 2-layer 2-head width-32 transformer
   encoder, CLS output -> Linear(32, 8) + tanh = z_hat. :class:`Student` = encoder + frozen control.
+  The long context (``long_history`` rows every ``long_stride`` steps before the recent
+  ``history``) is ours: the release's 1.5 s window cannot tell how far the object has gone.
 
 Normalizers are modules (:class:`RunningNorm`) so the network takes raw observations; their
 statistics are also copied into the checkpoint's PolicySpec for the record. Where this differs from
@@ -73,8 +76,8 @@ class NetworkConfig:
 
     obs_dim: int = 99
     """Actor observation size."""
-    priv_dim: int = 38
-    """Privileged vector size."""
+    priv_dim: int = 42
+    """Privileged vector size (tactile_iht.envs.iht_env.PRIV_LAYOUT)."""
     z_dim: int = C.EXTRINSICS_DIM
     """Extrinsics size."""
     action_dim: int = C.NUM_JOINTS
@@ -90,7 +93,11 @@ class NetworkConfig:
     tactile_dim: int = 48
     """Per-step tactile token part (kept for every modality; masked channels are zero)."""
     history: int = 30
-    """Student history length."""
+    """Student recent-history length (steps)."""
+    long_history: int = 0
+    """Student long-context rows before the recent ones (0 = none)."""
+    long_stride: int = 1
+    """Control steps between long-context rows."""
     width: int = 32
     """Transformer width."""
     layers: int = 2
@@ -172,16 +179,25 @@ class StudentEncoder(nn.Module):
         self.proprio_norm = RunningNorm(cfg.proprio_dim)
         self.pre = nn.Sequential(nn.Linear(cfg.proprio_dim + cfg.tactile_dim, cfg.width), nn.ReLU())
         self.cls = nn.Parameter(torch.randn(1, 1, cfg.width) * 0.02)
-        self.register_buffer("pos", sinusoidal_positions(cfg.history + 1, cfg.width), persistent=False)
+        L, H, S = cfg.long_history, cfg.history, cfg.long_stride
+        self.seq_len = L + H
+        age = torch.cat([S * torch.arange(L - 1, -1, -1), torch.arange(H - 1, -1, -1)]).long()   # steps old
+        table = sinusoidal_positions(int(age.max()) + 2, cfg.width)
+        self.register_buffer("pos", torch.cat([table[:1], table[age + 1]])[None], persistent=False)   # CLS first
+        self.segment = nn.Parameter(torch.zeros(2, cfg.width)) if L > 0 else None
+        self.register_buffer("seg_id", torch.cat([torch.zeros(L), torch.ones(H)]).long(), persistent=False)
         layer = nn.TransformerEncoderLayer(cfg.width, cfg.heads, dim_feedforward=cfg.ff_dim, dropout=0.0,
                                            batch_first=True)
         self.encoder = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
         self.head = nn.Linear(cfg.width, cfg.z_dim)
 
     def forward(self, proprio: torch.Tensor, tactile: torch.Tensor) -> torch.Tensor:
-        if proprio.shape[1] != self.cfg.history or tactile.shape[1] != self.cfg.history:
-            raise ValueError(f"student history must be {self.cfg.history} steps, got {proprio.shape[1]} and {tactile.shape[1]}")
+        if proprio.shape[1] != self.seq_len or tactile.shape[1] != self.seq_len:
+            raise ValueError(f"student history must be {self.seq_len} rows ({self.cfg.long_history} long-context + "
+                             f"{self.cfg.history} recent), got {proprio.shape[1]} and {tactile.shape[1]}")
         tok = self.pre(torch.cat([self.proprio_norm(proprio), tactile], dim=-1))
+        if self.segment is not None:
+            tok = tok + self.segment[self.seg_id]
         tok = torch.cat([self.cls.expand(tok.shape[0], -1, -1), tok], dim=1) + self.pos
         return torch.tanh(self.head(self.encoder(tok)[:, 0]))
 

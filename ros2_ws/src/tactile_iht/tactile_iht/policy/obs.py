@@ -4,10 +4,11 @@ node (N = 1), so the two cannot drift apart.
 Inputs per step (CAN order, SI): q (N, 16) measured joint angles, rad; target (N, 16) the joint
 targets the hand is holding, rad; tactile (N, 16, 3) taxel signs (any modality; the builder applies
 the policy's modality mask itself, so a deployment can feed the full S3-Axis reading); goal (N, 3)
-object goal in the reskin_pad frame, m.
+object goal minus the object's start in the reskin_pad frame, m.
 
 Outputs (policy order, raw = not normalized; see spec.py for the layout):
-actor_obs (N, 99), proprio_history (N, 30, 32), tactile_history (N, 30, 48).
+actor_obs (N, 99), proprio_history (N, L + H, 32), tactile_history (N, L + H, 48) with
+L = spec.long_history rows every spec.long_stride steps, then the last H = spec.history rows.
 
 Where this differs from the release's deployment (facts 5.2), on purpose: the histories start
 filled with the *current* reading (the deploy filled the tactile window with ones, i.e. "+shear,
@@ -39,9 +40,11 @@ class ObservationBuilder:
             raise ValueError(f"n (number of envs) must be >= 1, got {n}")
         self.spec, self.n = spec, int(n)
         self.perm = np.asarray(spec.policy_from_can, dtype=np.int64)
-        h = spec.history
-        self.proprio = np.zeros((n, h, PROPRIO_DIM), np.float32)   # policy order [q, tgt]
+        h = spec.buffer_len
+        self.proprio = np.zeros((n, h, PROPRIO_DIM), np.float32)   # policy order [q, tgt], every step
         self.tactile = np.zeros((n, h, TACTILE_DIM), np.float32)
+        L, S = int(spec.long_history), int(spec.long_stride)
+        self._rows_out = np.concatenate([h - 1 - S * np.arange(L - 1, -1, -1), np.arange(h - spec.history, h)]).astype(np.int64)
         self.goal = np.tile(np.asarray(spec.goal, np.float32), (n, 1))
 
     def _ids(self, env_ids) -> np.ndarray:
@@ -82,9 +85,9 @@ class ObservationBuilder:
         return np.concatenate([self.proprio[:, -k:].reshape(self.n, -1), self.goal], axis=1)
 
     def proprio_history(self) -> np.ndarray:
-        """(n, history, 32) float32 copy."""
-        return self.proprio.copy()
+        """(n, long_history + history, 32) float32 copy."""
+        return self.proprio[:, self._rows_out]
 
     def tactile_history(self) -> np.ndarray:
-        """(n, history, 48) float32 copy, taxel-major."""
-        return self.tactile.copy()
+        """(n, long_history + history, 48) float32 copy, taxel-major."""
+        return self.tactile[:, self._rows_out]

@@ -63,7 +63,8 @@ class PolicyRuntime:
         self.spec.check_compatible(joint_names, modality, history)
 
     def set_goal(self, goal) -> None:
-        """Goal (3,) m, object position in the reskin_pad frame (x = translation direction)."""
+        """Goal (3,) m: the object's displacement from where it is at reset, in the reskin_pad frame
+        (x = translation direction; training draws (d, 0, 0) with d in [2, 10] cm)."""
         g = np.asarray(goal, np.float64).reshape(-1)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ValueError(f"goal must be 3 finite values (m, reskin_pad frame), got {goal}")
@@ -93,8 +94,8 @@ class PolicyRuntime:
         if self.target is None:
             raise RuntimeError("PolicyRuntime.act() before reset()")
         obs = torch.from_numpy(self.builder.actor_obs())
-        prop = torch.from_numpy(self.builder.proprio)
-        tac = torch.from_numpy(self.builder.tactile)
+        prop = torch.from_numpy(self.builder.proprio_history())
+        tac = torch.from_numpy(self.builder.tactile_history())
         with torch.no_grad():
             mu, _, z = self.net(obs, prop, tac)
         a_can = self.spec.action_to_can(np.clip(mu[0].numpy().astype(np.float64), -1.0, 1.0))

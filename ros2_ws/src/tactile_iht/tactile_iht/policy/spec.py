@@ -9,9 +9,14 @@ through plain Python types so the checkpoint loads with ``torch.load(weights_onl
 Observation layout (policy order = index, thumb, middle, ring; see constants.POLICY_FROM_CAN):
 - actor obs (obs_dim = 3 * 32 + 3 = 99): [q_{t-2}, tgt_{t-2}, q_{t-1}, tgt_{t-1}, q_t, tgt_t, goal],
   q = measured joint angles (rad), tgt = the joint targets the hand is holding (rad), goal = the
-  object's goal position in the ``reskin_pad`` frame (m; x = translation direction).
-- proprio history (30, 32): the last 30 [q, tgt] rows, oldest first.
-- tactile history (30, 48): the last 30 tactile readings, taxel-major [t1x, t1y, t1z, t2x, ...].
+  goal *minus the object's start*, in the ``reskin_pad`` frame (m; x = translation direction): the
+  task is "move the object d along x from where it is now", (d, 0, 0).
+- student history (long_history + history, 32 / 48): first long_history rows taken every
+  long_stride steps (oldest first; the long context: how far the object has gone), then the last
+  history rows. Proprio rows are [q, tgt]; tactile rows taxel-major [t1x, t1y, t1z, t2x, ...].
+
+Version 2 (this code) changed the goal from an absolute pad-frame position to a displacement from
+the start and added the long context; version-1 checkpoints are refused.
 """
 from __future__ import annotations
 
@@ -22,13 +27,13 @@ import numpy as np
 from .. import constants as C
 from ..tactile.skin import MODALITIES, check_modality
 
-SPEC_VERSION = 1
+SPEC_VERSION = 2
 PROPRIO_DIM = 2 * C.NUM_JOINTS          # [q, target] per step
 TACTILE_DIM = 3 * C.NUM_TAXELS          # 48, taxel-major
 GOAL_DIM = 3
-# Default goal (pad frame, m): 6.5 cm along the translation direction, on the pad's centre line,
-# at the training cylinder's resting height (scale 1). The node overrides it with a parameter.
-DEFAULT_GOAL = (0.065, 0.0, 0.02944)
+# Default goal (pad frame, m, from the object's start): 4 cm along the translation direction. The
+# node overrides it with a parameter. Training draws U(2, 10) cm capped so the goal stays on the pad.
+DEFAULT_GOAL = (0.04, 0.0, 0.0)
 
 
 def _floats(x, n: int | None, name: str) -> list[float]:
@@ -87,7 +92,11 @@ class PolicySpec:
     obs_history: int = 3
     """Steps of [q, target] in the actor observation."""
     history: int = 30
-    """Steps of proprio and tactile history fed to the student encoder."""
+    """Recent steps of proprio and tactile history fed to the student encoder."""
+    long_history: int = 0
+    """Long-context rows before the recent ones, one every long_stride steps (0 = none)."""
+    long_stride: int = 1
+    """Control steps between long-context rows."""
     control_hz: float = C.POLICY_HZ
     """Policy rate, Hz."""
     extrinsics_dim: int = C.EXTRINSICS_DIM
@@ -95,7 +104,7 @@ class PolicySpec:
     priv_dim: int = 0
     """Privileged vector size (teacher input); 0 when unknown."""
     goal: list[float] = field(default_factory=lambda: list(DEFAULT_GOAL))
-    """Default goal, object position in the reskin_pad frame, m."""
+    """Default goal, the object's displacement from its start in the reskin_pad frame, m."""
     initial_pose: list[float] = field(default_factory=lambda: C.HOME_POSE.tolist())
     """A grasp pose the policy was trained from (rad, CAN order): where deployment should start."""
     obs_norm: Normalizer | None = None
@@ -113,6 +122,16 @@ class PolicySpec:
     @property
     def obs_dim(self) -> int:
         return self.obs_history * PROPRIO_DIM + GOAL_DIM
+
+    @property
+    def seq_len(self) -> int:
+        """Rows of the student history: long_history + history."""
+        return int(self.long_history) + int(self.history)
+
+    @property
+    def buffer_len(self) -> int:
+        """Control steps the observation builder keeps."""
+        return max(int(self.history), int(self.long_stride) * (int(self.long_history) - 1) + 1)
 
     @property
     def tactile_dim(self) -> int:
@@ -141,6 +160,9 @@ class PolicySpec:
             raise ValueError(f"PolicySpec.obs_history must be in [1, 10], got {self.obs_history}")
         if not (self.obs_history <= int(self.history) <= 100):
             raise ValueError(f"PolicySpec.history must be in [obs_history, 100], got {self.history}")
+        if not (0 <= int(self.long_history) <= 100) or not (1 <= int(self.long_stride) <= 100):
+            raise ValueError(f"PolicySpec.long_history must be in [0, 100] and long_stride in [1, 100], got "
+                             f"{self.long_history} and {self.long_stride}")
         if not (1.0 <= float(self.control_hz) <= 1000.0):
             raise ValueError(f"PolicySpec.control_hz must be in [1, 1000], got {self.control_hz}")
         if not (1 <= int(self.extrinsics_dim) <= 64):
@@ -167,8 +189,11 @@ class PolicySpec:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown PolicySpec fields {unknown}; known: {sorted(known)}")
-        if int(d.get("version", SPEC_VERSION)) != SPEC_VERSION:
-            raise ValueError(f"PolicySpec version {d.get('version')} is not supported (this code reads {SPEC_VERSION})")
+        if int(d.get("version", 1)) != SPEC_VERSION:
+            raise ValueError(f"PolicySpec version {d.get('version', 1)} is not supported: this code reads version "
+                             f"{SPEC_VERSION} (the goal is a displacement from the start, and the student has a long "
+                             "context); the checkpoint was trained for the old observation spec, retrain it or use "
+                             "the shipped policies")
         return PolicySpec(**d)
 
     def action_to_can(self, a_policy: np.ndarray) -> np.ndarray:

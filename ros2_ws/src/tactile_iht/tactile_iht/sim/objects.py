@@ -5,7 +5,7 @@ that axis along the translation direction). Sizes are in metres, masses in kilog
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,14 +41,19 @@ class ObjectSpec:
     rest_height: float                 # m, local-frame distance from the axis to the surface that rests on the pad
     internal: InternalMass | None = None
     description: str = ""
-    scales: tuple[float, ...] = (1.0,)  # allowed nominal scales (training list for the train cylinder)
+    shapes: tuple[tuple[float, float], ...] = ((1.0, 1.0),)  # nominal (radius, length) scales: the training grid for the train cylinder
     start_axis_sign: float = 1.0       # +1: local +z along world +y (the translation direction); -1: reversed
     start_shift: float = 0.0           # m along world y of the object origin from the pad centre (at scale 1)
+    start_range: tuple[float, float] = (-0.065, 0.005)  # m: grasps start the object this far along the translation axis from its start pose
 
 
-# The release's scale list (24 values; 0.84 and 0.88 are missing there too).
-TRAIN_SCALES = (0.70, 0.72, 0.74, 0.76, 0.78, 0.80, 0.82, 0.86, 0.90, 0.92, 0.94, 0.96, 0.98, 1.00,
-                1.02, 1.04, 1.06, 1.08, 1.10, 1.12, 1.14, 1.16, 1.18, 1.20)
+# Training shapes: radius and length scaled independently over the release's 0.70-1.20 range (the
+# release scaled both together, so a 6.5 x 22.2 cm cylinder, radius scale 1.104 and length scale
+# 0.822 of the 0.02944 x 0.27 m training cylinder, was outside training). The grid holds the test
+# cylinder's shape at (1.10, 0.82); every env adds U(+-RandomizationConfig.scale_jitter) to both.
+TRAIN_RADIUS_SCALES = (0.70, 0.80, 0.90, 1.00, 1.10, 1.20)
+TRAIN_LENGTH_SCALES = (0.70, 0.82, 0.95, 1.08, 1.20)
+TRAIN_SHAPES = tuple((r, l) for r in TRAIN_RADIUS_SCALES for l in TRAIN_LENGTH_SCALES)
 
 _TRAIN_R, _TRAIN_HALF = 0.02944, 0.135
 
@@ -56,8 +61,8 @@ OBJECTS: dict[str, ObjectSpec] = {
     "cylinder_train": ObjectSpec(
         name="cylinder_train",
         parts=(Part("cylinder", (_TRAIN_R, _TRAIN_HALF), mass=1.0),),
-        mass=0.2, half_length=_TRAIN_HALF, rest_height=_TRAIN_R, scales=TRAIN_SCALES,
-        description="training cylinder: length 0.27 m, radius 0.02944 m (release); mass randomized"),
+        mass=0.2, half_length=_TRAIN_HALF, rest_height=_TRAIN_R, shapes=TRAIN_SHAPES,
+        description="training cylinder: length 0.27 m, radius 0.02944 m at scale 1 (release); radius and length scaled independently, mass randomized"),
     "cylinder": ObjectSpec(
         name="cylinder",
         parts=(Part("cylinder", (0.0325, 0.111), mass=1.0, rgba=(0.2, 0.6, 0.9, 1)),),
@@ -66,20 +71,23 @@ OBJECTS: dict[str, ObjectSpec] = {
     "hammer": ObjectSpec(
         name="hammer",
         parts=(
-            # rectangular handle (0.30 m) lying on the palm, then the head across it at the +z end
+            # rectangular handle (0.30 m) lying on the palm, then the head across it at the +z end,
+            # its underside flush with the handle's (local -y is down), so the hammer lies flat
             Part("box", (0.016, 0.0125, 0.15), pos=(0.0, 0.0, -0.035), mass=0.084, rgba=(0.6, 0.4, 0.2, 1)),
-            Part("box", (0.10, 0.032, 0.035), pos=(0.0, 0.0, 0.15), mass=0.200, rgba=(0.5, 0.5, 0.55, 1)),
+            Part("box", (0.10, 0.032, 0.035), pos=(0.0, 0.0195, 0.15), mass=0.200, rgba=(0.5, 0.5, 0.55, 1)),
         ),
-        mass=0.284, half_length=0.185, rest_height=0.0125, start_axis_sign=-1.0, start_shift=0.053,
-        description="hammer: 37 x 6.4 x 20 cm, 284 g, COM near the head-handle joint; it starts with the "
-                    "handle on the pad and the head just past the index-side edge of the palm"),
+        mass=0.284, half_length=0.185, rest_height=0.0125, start_axis_sign=-1.0, start_shift=0.0818,
+        start_range=(-0.015, 0.01),
+        description="hammer: 37 x 6.4 x 20 cm, 284 g, COM near the head-handle joint (9.5 cm from the origin "
+                    "toward the head); it lies flat (head and handle undersides flush) with the handle on the pad; the head rests "
+                    "against the thumb, which holds the COM 1.3-1.8 cm inside the index-side pad edge"),
     "screwdriver": ObjectSpec(
         name="screwdriver",
         parts=(
             Part("box", (0.027, 0.019, 0.07), pos=(0.0, 0.0, -0.127), mass=0.130, rgba=(0.9, 0.8, 0.1, 1)),
             Part("cylinder", (0.005, 0.127), pos=(0.0, 0.0, 0.070), mass=0.050, rgba=(0.7, 0.7, 0.7, 1)),
         ),
-        mass=0.180, half_length=0.197, rest_height=0.019, start_shift=0.072,
+        mass=0.180, half_length=0.197, rest_height=0.019, start_shift=0.072, start_range=(-0.02, 0.01),
         description="screwdriver: 3.8 x 5.4 x 39.4 cm, 180 g, thick handle on the pad, thin shaft above it"),
     "bottle": ObjectSpec(
         name="bottle",
@@ -118,18 +126,3 @@ def part_area(part: Part, scale: float = 1.0) -> float:
     if part.kind == "sphere":
         return 4 * np.pi * (s[0] * scale) ** 2
     raise ValueError(f"unsupported part kind {part.kind!r}")
-
-
-@dataclass
-class ObjectRandomization:
-    """The release's object randomization (facts 1.5)."""
-
-    scale_jitter: float = 0.025
-    """Uniform +- jitter added to the nominal list scale."""
-    mass_range: tuple[float, float] = (0.10, 0.35)
-    """kg, uniform."""
-    com_range: float = 0.01
-    """m, uniform +- per axis."""
-    friction_range: tuple[float, float] = (0.3, 3.0)
-    """one value for all hand shapes and the object, uniform."""
-    scales: tuple[float, ...] = field(default_factory=lambda: TRAIN_SCALES)

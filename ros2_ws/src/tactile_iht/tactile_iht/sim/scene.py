@@ -75,7 +75,10 @@ class SceneConfig:
     object: str = "cylinder_train"
     """Object name (see tactile_iht.sim.objects.OBJECTS), or "none" for the bare hand."""
     scale: float = 1.0
-    """Uniform object scale (0.5-1.5)."""
+    """Object scale across its long axis (radius, thickness; 0.5-1.5), and along it unless
+    `length_scale` is given."""
+    length_scale: float | None = None
+    """Object scale along its long axis (local z; 0.5-1.5); None = `scale` (uniform)."""
     object_mass: float | None = None
     """Total object mass in kg; None = the object's nominal mass."""
     com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -103,6 +106,8 @@ class SceneConfig:
             get_object(self.object)
         if not (0.5 <= float(self.scale) <= 1.5):
             raise ValueError(f"scale must be in [0.5, 1.5], got {self.scale}")
+        if self.length_scale is not None and not (0.5 <= float(self.length_scale) <= 1.5):
+            raise ValueError(f"length_scale must be in [0.5, 1.5] or None, got {self.length_scale}")
         if not (-MAX_TILT_DEG <= float(self.tilt_deg) <= MAX_TILT_DEG):
             raise ValueError(f"tilt_deg must be in [-{MAX_TILT_DEG:g}, {MAX_TILT_DEG:g}] degrees, got {self.tilt_deg}")
         if self.object_mass is not None and not (0.005 <= float(self.object_mass) <= 5.0):
@@ -131,11 +136,12 @@ def pad_pose_world() -> tuple[np.ndarray, np.ndarray]:
     return r_palm @ C.PAD_ORIGIN_IN_PALM, r_palm @ C.PAD_AXES_IN_PALM
 
 
-def object_start_pose(spec: ObjectSpec, scale: float) -> tuple[np.ndarray, np.ndarray]:
+def object_start_pose(spec: ObjectSpec, scale: float, length_scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A resting pose on the pad, axis along world +-y (spec.start_axis_sign), origin shifted along y
-    by spec.start_shift. (pos (3,), quat wxyz (4,))."""
+    by spec.start_shift (scaled by the length scale). (pos (3,), quat wxyz (4,))."""
     pad_pos, _ = pad_pose_world()
-    pos = pad_pos + np.array([0.0, spec.start_shift * scale, spec.rest_height * scale + 0.001])
+    ls = scale if length_scale is None else length_scale
+    pos = pad_pos + np.array([0.0, spec.start_shift * ls, spec.rest_height * scale + 0.001])
     if spec.start_axis_sign >= 0:
         quat = np.array([np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0])  # local z -> world +y
     else:
@@ -216,7 +222,8 @@ def _add_hand(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
 def _add_object(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     obj = get_object(cfg.object)
     s = float(cfg.scale)
-    pos, quat = object_start_pose(obj, s)
+    sl = s if cfg.length_scale is None else float(cfg.length_scale)
+    pos, quat = object_start_pose(obj, s, sl)
     body = spec.worldbody.add_body(name="object", pos=pos.tolist(), quat=quat.tolist())
     body.add_freejoint(name="object_free")
     shell_mass = obj.mass - (obj.internal.mass if obj.internal else 0.0)
@@ -227,15 +234,19 @@ def _add_object(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     wsum = sum(p.mass for p in obj.parts)
     for k, p in enumerate(obj.parts):
         size = [x * s for x in p.size] + [0.0] * (3 - len(p.size))
+        if p.kind == "box":                       # local z = the long axis
+            size[2] = p.size[2] * sl
+        elif p.kind in ("cylinder", "capsule"):   # (radius, half-length along local z)
+            size[1] = p.size[1] * sl
         gtype = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
                  "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}[p.kind]
-        body.add_geom(name=f"object_col_{k}", type=gtype, size=size, pos=[x * s for x in p.pos], quat=list(p.quat),
+        body.add_geom(name=f"object_col_{k}", type=gtype, size=size, pos=[p.pos[0] * s, p.pos[1] * s, p.pos[2] * sl], quat=list(p.quat),
                       mass=shell_mass * p.mass / wsum, contype=OBJ_CONTYPE, conaffinity=OBJ_CONAFFINITY,
                       friction=[cfg.friction, 0.005, 0.0001], rgba=list(p.rgba))
     if obj.internal is not None:
         w = body.add_body(name="object_internal", pos=[0, 0, 0])
         w.add_joint(name="object_slosh", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1],
-                    range=[-obj.internal.travel * s, obj.internal.travel * s], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                    range=[-obj.internal.travel * sl, obj.internal.travel * sl], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
                     damping=obj.internal.damping)
         w.add_geom(name="object_internal_vis", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[obj.internal.radius * s, 0, 0],
                    mass=obj.internal.mass, contype=0, conaffinity=0, rgba=[0.1, 0.3, 0.9, 0.5])
