@@ -11,7 +11,8 @@ import pytest
 import yaml
 
 from tactile_iht import constants as C
-from tactile_iht.io import BagCorruptError, BagWriter, MissingTopicError, UnknownTypeError, read_bag
+from tactile_iht.io import (BagCorruptError, BagWriteError, BagWriter, MissingTopicError, UnknownTypeError,
+                            read_bag, verify_bag)
 from tactile_iht.io import synth
 from tactile_iht.io.types import TOPIC_TYPES, typestore
 
@@ -218,6 +219,71 @@ def test_writer_refuses_bad_use(tmp_path):
             w.add_topic("/x", "nope_msgs/msg/X")
     with pytest.raises(RuntimeError, match="closed"):
         w.write("/nope", b"", 0)
+
+
+def test_a_write_interrupted_half_way_leaves_an_unfinished_bag_not_a_lying_one(tmp_path, monkeypatch):
+    """A KeyboardInterrupt inside the MCAP writer's chunk finalization (where rclpy's SIGINT
+    landed in the recorder): finishing that writer used to write a summary and a metadata.yaml
+    counting the lost chunk. Now the writer is broken: writes and close raise BagWriteError, the
+    file keeps its summary-less state (readable up to the last complete chunk), no metadata.yaml."""
+    import mcap.writer as mw
+    real = mw.zstandard
+
+    class Interrupting:
+        calls = 0
+
+        @staticmethod
+        def compress(data):
+            Interrupting.calls += 1
+            if Interrupting.calls == 3:   # the third chunk
+                raise KeyboardInterrupt
+            return real.compress(data)
+
+    monkeypatch.setattr(mw, "zstandard", Interrupting)
+    w = BagWriter(tmp_path / "i", flush_interval_s=1000)
+    w.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+    with pytest.raises(KeyboardInterrupt):
+        for k in range(400):
+            w.write("/clock", synth.clock_cdr(k), T0 + k)
+            if k % 100 == 99:
+                w.flush()
+    assert w.broken and "flush interrupted by KeyboardInterrupt" in w.broken
+    with pytest.raises(BagWriteError, match="not finished: a flush interrupted by KeyboardInterrupt"):
+        w.write("/clock", synth.clock_cdr(1000), T0 + 1000)
+    with pytest.raises(BagWriteError, match="no metadata.yaml"):
+        w.close()
+    with pytest.raises(BagWriteError):
+        w.close()   # every time
+    assert not (tmp_path / "i" / "metadata.yaml").exists()
+    bag = read_bag(tmp_path / "i")
+    assert bag.partial
+    np.testing.assert_array_equal(bag["/clock"].stamp_ns, np.arange(200))   # the two complete chunks
+    errors = verify_bag(tmp_path / "i")
+    assert "i_0.mcap has no MCAP footer and summary (its writer was not finished)" in errors, errors
+
+
+def test_verify_bag_names_every_disagreement(tmp_path):
+    counts = synth.write_synthetic_bag(tmp_path / "ok", duration_s=1.0)
+    assert verify_bag(tmp_path / "ok") == []
+    # metadata.yaml counting more than the files hold (the sim_graph report: 2326 against 1356)
+    synth.write_synthetic_bag(tmp_path / "m", duration_s=1.0)
+    meta_path = tmp_path / "m" / "metadata.yaml"
+    meta = yaml.safe_load(meta_path.read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["message_count"] += 970
+    info["topics_with_message_count"][0]["message_count"] += 970
+    meta_path.write_text(yaml.safe_dump(meta, sort_keys=False))
+    topic = info["topics_with_message_count"][0]["topic_metadata"]["name"]
+    errors = verify_bag(tmp_path / "m")
+    assert f"{topic}: metadata.yaml says {counts[topic] + 970} messages, the files hold {counts[topic]}" in errors
+    assert any("messages in total" in e for e in errors) and len(errors) == 2
+    # a file cut before its summary: the summary is missing and the stream read ends early
+    synth.write_synthetic_bag(tmp_path / "t", duration_s=1.0)
+    f = tmp_path / "t" / "t_0.mcap"
+    f.write_bytes(f.read_bytes()[:-200])
+    errors = verify_bag(tmp_path / "t")
+    assert any("without a valid footer" in e or "truncated or corrupt" in e for e in errors), errors
+    assert any("summary" in e for e in errors), errors
 
 
 def test_fast_decoders_agree_with_rosbags():

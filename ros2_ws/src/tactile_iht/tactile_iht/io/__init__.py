@@ -17,17 +17,19 @@ Reading::
     bag.joints().position         # (N, 16) rad, contract joint order (by name)
     bag.cloud("/reskin/raw").field("bx", "by", "bz")   # (N, 16, 3) T
     bag.partial, bag.problems     # damage found while reading
+    verify_bag("runs/bag_01")     # [] when metadata.yaml, the MCAP summary, indexes and records agree
 
 Errors: :class:`BagError` (base, a ValueError), :class:`BagCorruptError`,
-:class:`MissingTopicError`, :class:`UnknownTypeError`.
+:class:`MissingTopicError`, :class:`UnknownTypeError`; writing: :class:`BagWriteError` (an interrupted
+write left the bag unfinished).
 """
 from .reader import (Bag, BagCorruptError, BagError, MissingTopicError, TopicInfo, UnknownTypeError,
-                     iter_messages, read_bag)
+                     iter_messages, read_bag, verify_bag)
 from .series import CloudSeries, ClockSeries, DiagnosticsSeries, DiagStatus, JointSeries, PoseSeries, Series
 from .types import TOPIC_TYPES, message_definition, type_hash
-from .writer import BagWriter, qos_dict
+from .writer import BagWriteError, BagWriter, qos_dict
 
-__all__ = ["Bag", "BagCorruptError", "BagError", "BagWriter", "ClockSeries", "CloudSeries", "DiagStatus",
+__all__ = ["Bag", "BagCorruptError", "BagError", "BagWriteError", "BagWriter", "ClockSeries", "CloudSeries", "DiagStatus",
            "DiagnosticsSeries", "JointSeries", "MissingTopicError", "PoseSeries", "Series", "TOPIC_TYPES",
            "TopicInfo", "UnknownTypeError", "iter_messages", "message_definition", "qos_dict", "read_bag",
-           "type_hash"]
+           "type_hash", "verify_bag"]

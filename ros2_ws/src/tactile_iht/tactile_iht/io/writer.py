@@ -8,6 +8,18 @@ writer that is killed leaves an MCAP without summary whose complete chunks every
 package (and ``mcap recover``) still reads; :meth:`BagWriter.close` writes the summary, the footer
 and metadata.yaml.
 
+Interrupted writes: the mcap writer is plain Python, so an exception raised in the middle of one
+of its calls (a KeyboardInterrupt from SIGINT lands at any bytecode of the main thread) leaves
+its state half-updated: a chunk counted in the statistics but never written, a record whose
+length field was never filled in, file offsets that no longer match the file. Finishing such a
+writer would write a summary and a metadata.yaml that count messages the file does not hold.
+So a write, flush or close that does not complete marks the writer *broken*: every later call
+raises :class:`BagWriteError`, and :meth:`BagWriter.close` closes the file without summary and
+without metadata.yaml (a bag like a killed recorder's, readable up to its last complete chunk)
+and raises :class:`BagWriteError` naming the interruption. Programs that stop on a signal must
+therefore never let the signal interrupt a write: the recorder handles SIGINT / SIGTERM as a
+stop request (``tactile_iht.rosutil.run_node(..., deferred_stop=True)``).
+
 Layout::
 
     <path>/metadata.yaml
@@ -15,6 +27,7 @@ Layout::
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -68,6 +81,10 @@ class _DirectFile:
             self._fd = -1
 
 
+class BagWriteError(RuntimeError):
+    """A write, flush or close of a :class:`BagWriter` did not complete; the bag is not finished."""
+
+
 @dataclass
 class _Topic:
     name: str
@@ -82,7 +99,9 @@ class BagWriter:
     """Write serialized messages to a new rosbag2 directory.
 
     ``path`` must not exist yet (as with ``ros2 bag record -o``). Use as a context manager or
-    call :meth:`close`; closing twice is harmless. Thread-safe (one lock around each write).
+    call :meth:`close`; closing twice is harmless. Thread-safe: one lock around every write,
+    flush and the close (no write after close). A call interrupted half-way by an exception
+    breaks the writer (see the module docstring): later calls and the close raise BagWriteError.
 
     chunk_size: bytes of uncompressed messages per MCAP chunk. flush_interval_s: a chunk older
     than this is written even if not full (bounds what a killed writer loses). compression:
@@ -118,6 +137,8 @@ class BagWriter:
         self._first_ns: int | None = None
         self._last_ns: int | None = None
         self.closed = False
+        self.broken: str | None = None
+        """Why the writer is broken (an interrupted write, flush or close), else None."""
 
     # ------------------------------------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, qos_profiles: Sequence[Mapping[str, Any]] = (),
@@ -133,17 +154,18 @@ class BagWriter:
                     raise ValueError(f"topic {topic} already added with type {self._topics[topic].msgtype}, "
                                      f"not {msgtype}")
                 return
-            if msgtype not in self._schemas:
-                text = msgdef if msgdef is not None else message_definition(msgtype)
-                self._schemas[msgtype] = self._mcap.register_schema(name=msgtype, encoding="ros2msg",
-                                                                    data=text.encode())
+            text = None if msgtype in self._schemas else (msgdef if msgdef is not None else message_definition(msgtype))
             qos = [dict(q) for q in qos_profiles]
             rihs = type_hash(msgtype)
-            chan = self._mcap.register_channel(
-                topic=topic, message_encoding="cdr", schema_id=self._schemas[msgtype],
-                metadata={"offered_qos_profiles": yaml.safe_dump(qos, sort_keys=False) if qos else "",
-                          "topic_type_hash": rihs})
-            self._topics[topic] = _Topic(topic, msgtype, chan, qos, rihs)
+            meta = {"offered_qos_profiles": yaml.safe_dump(qos, sort_keys=False) if qos else "",
+                    "topic_type_hash": rihs}
+            with self._guard("add_topic"):
+                if text is not None:
+                    self._schemas[msgtype] = self._mcap.register_schema(name=msgtype, encoding="ros2msg",
+                                                                        data=text.encode())
+                chan = self._mcap.register_channel(topic=topic, message_encoding="cdr",
+                                                   schema_id=self._schemas[msgtype], metadata=meta)
+                self._topics[topic] = _Topic(topic, msgtype, chan, qos, rihs)
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Append one CDR-serialized message. log_time_ns: receive time, ns since the epoch
@@ -154,31 +176,36 @@ class BagWriter:
             if t is None:
                 raise KeyError(f"topic {topic} was not added to the bag; call add_topic first")
             log_time_ns = int(log_time_ns)
-            self._mcap.add_message(channel_id=t.channel_id, log_time=log_time_ns, data=bytes(data),
-                                   publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
-                                   sequence=t.count)
-            t.count += 1
-            self._first_ns = log_time_ns if self._first_ns is None else min(self._first_ns, log_time_ns)
-            self._last_ns = log_time_ns if self._last_ns is None else max(self._last_ns, log_time_ns)
-            now = time.monotonic_ns()
-            if self._chunk_opened_ns is None:
-                self._chunk_opened_ns = now
-            elif now - self._chunk_opened_ns >= self._flush_interval_ns:
-                self._flush_locked()
+            publish_time_ns = log_time_ns if publish_time_ns is None else int(publish_time_ns)
+            data = bytes(data)
+            with self._guard("write"):
+                self._mcap.add_message(channel_id=t.channel_id, log_time=log_time_ns, data=data,
+                                       publish_time=publish_time_ns, sequence=t.count)
+                t.count += 1
+                self._first_ns = log_time_ns if self._first_ns is None else min(self._first_ns, log_time_ns)
+                self._last_ns = log_time_ns if self._last_ns is None else max(self._last_ns, log_time_ns)
+                now = time.monotonic_ns()
+                if self._chunk_opened_ns is None:
+                    self._chunk_opened_ns = now
+                elif now - self._chunk_opened_ns >= self._flush_interval_ns:
+                    self._flush_locked()
 
     def flush(self) -> None:
         """Write the open chunk now."""
         with self._lock:
             if not self.closed:
-                self._flush_locked()
+                self._check_open()
+                with self._guard("flush"):
+                    self._flush_locked()
 
     def flush_if_due(self) -> None:
         """Write the open chunk if it is older than flush_interval_s (a recorder timer calls this
         so that a quiet topic's last messages reach the file too)."""
         with self._lock:
-            if not self.closed and self._chunk_opened_ns is not None \
+            if not self.closed and self.broken is None and self._chunk_opened_ns is not None \
                     and time.monotonic_ns() - self._chunk_opened_ns >= self._flush_interval_ns:
-                self._flush_locked()
+                with self._guard("flush"):
+                    self._flush_locked()
 
     def _flush_locked(self) -> None:
         self._mcap.flush()
@@ -190,13 +217,25 @@ class BagWriter:
         return {name: t.count for name, t in self._topics.items()}
 
     def close(self) -> Path:
-        """Finish the MCAP (summary, footer) and write metadata.yaml. Returns the bag directory."""
+        """Finish the MCAP (summary, footer) and write metadata.yaml. Returns the bag directory.
+        A broken writer (an interrupted call, see the module docstring) gets neither: its file is
+        closed as it is and BagWriteError is raised (every time close is called)."""
         with self._lock:
             if self.closed:
+                if self.broken is not None:
+                    raise BagWriteError(self._broken_text())
                 return self.path
             self.closed = True
-            self._mcap.finish()
-            self._file.close()
+            if self.broken is None:
+                try:
+                    with self._guard("close"):
+                        self._mcap.finish()
+                finally:
+                    self._file.close()
+            else:
+                self._file.close()
+            if self.broken is not None:
+                raise BagWriteError(self._broken_text())
             meta = self.path / "metadata.yaml"
             tmp = self.path / ".metadata.yaml.tmp"
             tmp.write_text(yaml.safe_dump(self._metadata(), sort_keys=False))
@@ -210,8 +249,25 @@ class BagWriter:
         self.close()
 
     def _check_open(self) -> None:
+        if self.broken is not None:
+            raise BagWriteError(self._broken_text())
         if self.closed:
             raise RuntimeError(f"bag {self.path} is closed")
+
+    @contextlib.contextmanager
+    def _guard(self, what: str):
+        """Around every change of the mcap writer's state (the lock held): an exception that
+        leaves it half-way marks the writer broken."""
+        try:
+            yield
+        except BaseException as e:
+            if self.broken is None:
+                self.broken = f"{what} interrupted by {type(e).__name__}" + (f" ({e})" if str(e) else "")
+            raise
+
+    def _broken_text(self) -> str:
+        return (f"bag {self.path} is not finished: a {self.broken}; the MCAP is left without summary "
+                f"(readable up to its last complete chunk) and there is no metadata.yaml")
 
     def _metadata(self) -> dict[str, Any]:
         start = self._first_ns or 0
