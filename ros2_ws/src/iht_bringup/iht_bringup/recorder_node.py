@@ -11,8 +11,16 @@ machine. The subscriptions therefore belong to a helper node that is never spun;
 this node takes every waiting message from each of them (``drain_period_s``), so the executor
 wakes ~200 times a second instead of once per message. The receive time is the middleware's
 reception timestamp (system clock), or the node clock with use_sim_time.
-SIGINT / SIGTERM close the bag (summary + metadata.yaml); a SIGKILL leaves an MCAP readable up
-to its last chunk (chunks reach the file at least every ``flush_interval_s``).
+
+Stopping: SIGINT / SIGTERM are stop *requests* (``run_node(..., deferred_stop=True)``): they
+never interrupt a callback, so no write is cut in half (rclpy's own SIGINT handling raised
+KeyboardInterrupt wherever the main thread was, often inside the MCAP writer's chunk
+finalization, and the bag was then finished from that half-updated state). The spin loop ends
+after the current callback; :meth:`RecorderNode.close` then takes what is still waiting (at most
+one queue depth per topic, the context still up), destroys the subscriptions, and only then
+finishes the bag (summary + metadata.yaml) and prints its closing line with the counts
+written. Nothing writes after that. A SIGKILL leaves an MCAP readable up to its last chunk
+(chunks reach the file at least every ``flush_interval_s``).
 """
 from __future__ import annotations
 
@@ -90,9 +98,10 @@ class RecorderNode(Node):
         # Owns the subscriptions; never added to an executor (see the module docstring).
         self._io = Node(f"{self.get_name()}_io", context=self.context, start_parameter_services=False)
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
-        self.create_timer(self.cfg.drain_period_s, self._drain)
-        self.create_timer(self.cfg.discovery_period_s, self._discover)
-        self.create_timer(min(0.5, self.cfg.flush_interval_s), self.writer.flush_if_due)
+        self._closed = False
+        self._timers = [self.create_timer(self.cfg.drain_period_s, self._drain),
+                        self.create_timer(self.cfg.discovery_period_s, self._discover),
+                        self.create_timer(min(0.5, self.cfg.flush_interval_s), self.writer.flush_if_due)]
         self.get_logger().info(f"recording {len(self.cfg.topics)} topics to {self.writer.path}")
         self._discover()
 
@@ -144,11 +153,13 @@ class RecorderNode(Node):
             self.get_logger().error(text)
 
     def _drain(self) -> None:
-        """Take every waiting message from every subscription and write it."""
-        write, clock = self.writer.write, self.get_clock()
+        """Take the waiting messages from every subscription and write them: at most one queue
+        depth per subscription per call (what its queue can hold), so a publisher faster than
+        the writer cannot keep one call, or the final drain of close(), going for ever."""
+        write, clock, depth = self.writer.write, self.get_clock(), self.cfg.queue_depth
         for topic, (sub, _) in list(self._subs.items()):
             with sub.handle:
-                while True:
+                for _ in range(depth):
                     taken = sub.handle.take_message(sub.msg_type, True)
                     if taken is None:
                         break
@@ -159,19 +170,31 @@ class RecorderNode(Node):
                     write(topic, data, recv, info.get("source_timestamp") or None)
 
     def close(self) -> None:
+        """Finish the recording (run_node calls it after the spin loop, the context still up):
+        no timer fires again, the last drain takes what is waiting, the subscriptions go, and
+        only then is the bag finished. Raises BagWriteError if a write was interrupted (the bag
+        is then left unfinished, never finished with counts the file does not hold)."""
+        if self._closed:
+            return
+        self._closed = True
+        for t in self._timers:
+            t.cancel()
         try:
             self._drain()  # what arrived since the last tick
         except Exception as e:  # noqa: BLE001 - the context may be shut down already; close the bag anyway
             print(f"[recorder_node] last drain skipped: {e}", flush=True)
+        for sub, _ in self._subs.values():
+            self._io.destroy_subscription(sub)
+        self._subs.clear()
         self._io.destroy_node()
         path = self.writer.close()
         counts = self.writer.message_counts
-        # print, not the logger: after SIGINT/SIGTERM the context is shut down and /rosout is gone.
+        # print, not the logger: one line on stdout that the supervisor and the tests read.
         print(f"[recorder_node] bag closed: {path} ({sum(counts.values())} messages: {counts})", flush=True)
 
 
 def main(args=None) -> int:
-    return run_node(RecorderNode, args)
+    return run_node(RecorderNode, args, deferred_stop=True)
 
 
 if __name__ == "__main__":

@@ -218,11 +218,23 @@ def cloud_fields(msg: PointCloud2, names: Sequence[str]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, deferred_stop: bool = False) -> int:
     """Standard node main: init, build, spin, and always destroy and shut down. Returns an exit code.
     SIGUSR1 prints every thread's Python stack to stderr (the node's log): the supervisor sends it
-    to a node that ignored SIGINT and SIGTERM, before it kills it, so the log says where it hung."""
+    to a node that ignored SIGINT and SIGTERM, before it kills it, so the log says where it hung.
+
+    deferred_stop: SIGINT and SIGTERM only *request* the stop. By default (rclpy's handlers) SIGINT
+    raises KeyboardInterrupt at whatever bytecode the main thread is running, in the middle of a
+    callback too, and both signals shut the context down from rclpy's signal thread while a
+    callback may still be running. With deferred_stop the handlers only set a flag: the executor
+    finishes the callback it is in, the spin loop ends, the node's ``close()`` runs with the
+    context still up (it can still take waiting messages), then the node is destroyed and the
+    context shut down. A second signal during close() is ignored (the supervisor's SIGKILL ends a
+    close that hangs). For nodes whose callbacks must not be cut short: the recorder's bag writes.
+    An exception from close() is one ``[error]`` line and exit code 1."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    if deferred_stop:
+        return _run_node_deferred(factory, args)
     rclpy.init(args=args)
     node = None
     code = 0
@@ -245,6 +257,51 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             if callable(closer):
                 closer()
             node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+def _run_node_deferred(factory: Callable[[], Node], args: list[str] | None) -> int:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    stop_requested: list[int] = []   # a list, not an Event: the handler must take no lock
+
+    def request_stop(signum, _frame) -> None:
+        stop_requested.append(signum)
+
+    # Installed for the rest of the process: a late second signal must not raise during exit.
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    executor = None
+    code = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop_requested and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
+        pass
+    except ValueError as e:  # configuration errors: one clear line, non-zero exit
+        print(f"[error] {e}", flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            closer = getattr(node, "close", None)
+            if callable(closer):
+                try:
+                    closer()
+                except Exception as e:  # noqa: BLE001 - one clear line, then destroy and shut down
+                    print(f"[error] {node.get_name()}: {e}", flush=True)
+                    code = code or 1
+            if executor is not None:
+                executor.remove_node(node)
+            node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if rclpy.ok():
             rclpy.shutdown()
     return code
