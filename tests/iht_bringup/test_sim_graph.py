@@ -224,3 +224,39 @@ def test_a_node_stuck_at_shutdown_is_killed_with_its_stack_in_the_log(tmp_path):
     assert codes == {"hangs": -9}
     text = log.read_text()
     assert "in close" in text and "in run_node" in text, text   # faulthandler's stack: where it hung
+
+
+def test_a_bag_that_does_not_hold_its_counts_is_an_error_not_a_note(tmp_path):
+    """The supervisor's bag check (sim_graph.evaluate): metadata.yaml counting messages the file
+    lacks, or the recorder's closing line disagreeing with metadata.yaml, is one ERROR line and
+    an error (run() turns it into exit code 1), never a 'bag note'."""
+    import yaml
+    from iht_bringup.sim_graph import build_parser, evaluate
+    from tactile_iht.io import synth
+    args = build_parser().parse_args([])
+
+    def run_dir(name, closing_total=None, extra_in_metadata=0):
+        out = tmp_path / name
+        counts = synth.write_synthetic_bag(out / "bag", duration_s=2.0)
+        total = sum(counts.values())
+        if extra_in_metadata:
+            meta_path = out / "bag" / "metadata.yaml"
+            meta = yaml.safe_load(meta_path.read_text())
+            meta["rosbag2_bagfile_information"]["message_count"] += extra_in_metadata
+            meta["rosbag2_bagfile_information"]["topics_with_message_count"][0]["message_count"] += extra_in_metadata
+            meta_path.write_text(yaml.safe_dump(meta, sort_keys=False))
+        (out / "logs").mkdir()
+        (out / "logs" / "recorder_node.log").write_text(
+            f"[recorder_node] bag closed: {out / 'bag'} ({closing_total or total + extra_in_metadata} messages: {{}})\n")
+        lines: list[str] = []
+        metrics, errors = evaluate(out, args, lines.append)
+        return metrics, errors, lines, total
+
+    metrics, errors, lines, _ = run_dir("good")
+    assert errors == [] and metrics is not None and not any("ERROR" in ln for ln in lines), lines
+    metrics, errors, lines, total = run_dir("meta", extra_in_metadata=970)
+    err = [ln for ln in lines if ln.startswith("[sim_graph] ERROR: bag")]
+    assert len(err) == 1 and f"metadata.yaml says {total + 970} messages in total, the files hold {total}" in err[0], lines
+    assert errors and not any("bag note" in ln and "metadata.yaml says" in ln for ln in lines), lines
+    metrics, errors, lines, total = run_dir("closing", closing_total=12345)
+    assert errors == [f"recorder_node's closing line says 12345 messages, metadata.yaml {total}"], errors

@@ -11,7 +11,10 @@ The run ends after `--episode-s` seconds of policy time (sim time from the polic
 action; the paper's episode is 400 steps = 20 s) or `--duration` wall seconds. Then every process
 gets SIGINT, SIGTERM after `--stop-timeout`, SIGKILL after that. Prints the object's
 displacement along the translation axis (world +y); with --record, the bag's metrics and plots
-(tactile_iht.eval). Exit code 0 = the graph ran and stopped cleanly.
+(tactile_iht.eval). Exit code 0 = the graph ran and stopped cleanly and, with --record, the bag
+holds what the recorder wrote: a bag whose metadata.yaml, MCAP summary, indexes, records and the
+recorder's closing line disagree on the message counts (tactile_iht.io.verify_bag) is an ERROR
+line and exit code 1.
 """
 from __future__ import annotations
 
@@ -248,7 +251,9 @@ def run(a: argparse.Namespace, echo=print) -> int:
     else:
         echo("[sim_graph] no object displacement: the policy never acted")
     if a.record and not interrupted:
-        summary["metrics"] = evaluate(out, a, echo)
+        summary["metrics"], summary["bag_errors"] = evaluate(out, a, echo)
+        if summary["bag_errors"] and code == 0:
+            code = 1
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     echo(f"[sim_graph] wrote {out / 'summary.json'}")
     return code
@@ -272,20 +277,59 @@ def summarize(monitor, t_run0: float | None, pose_topic: str) -> dict:
     return out
 
 
-def evaluate(out: Path, a: argparse.Namespace, echo=print) -> dict | None:
-    """The bag's metrics and plots via tactile_iht.eval."""
+def recorder_closing_count(log_path: Path) -> int | None:
+    """The message total of recorder_node's closing line ("bag closed: <path> (N messages: ...)"), or None."""
+    import re
+    try:
+        m = re.findall(r"\[recorder_node\] bag closed: .* \((\d+) messages: ", log_path.read_text(errors="replace"))
+    except OSError:
+        return None
+    return int(m[-1]) if m else None
+
+
+def check_bag(bag: Path, recorder_log: Path | None = None) -> list[str]:
+    """Every count disagreement of a finished bag (tactile_iht.io.verify_bag), plus the
+    recorder's closing line against metadata.yaml when the log has one. [] = consistent."""
+    from tactile_iht.io import BagError, verify_bag
+    try:
+        errors = verify_bag(bag)
+    except BagError as e:
+        return [str(e)]
+    said = recorder_closing_count(recorder_log) if recorder_log is not None else None
+    meta = bag / "metadata.yaml"
+    if said is not None and meta.exists():
+        import yaml
+        total = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {}).get("message_count")
+        if total != said:
+            errors.append(f"recorder_node's closing line says {said} messages, metadata.yaml {total}")
+    return errors
+
+
+def evaluate(out: Path, a: argparse.Namespace, echo=print) -> tuple[dict | None, list[str]]:
+    """The bag's consistency check, metrics and plots (tactile_iht.eval). Returns (metrics,
+    errors); a bag that does not hold what the recorder counted is an error, never a note."""
     bag = out / "bag"
     if not bag.exists():
-        echo(f"[sim_graph] no bag at {bag}: recorder_node wrote nothing")
-        return None
+        echo(f"[sim_graph] ERROR: no bag at {bag}: recorder_node wrote nothing")
+        return None, [f"no bag at {bag}"]
+    errors = check_bag(bag, out / "logs" / "recorder_node.log")
+    if errors:
+        echo(f"[sim_graph] ERROR: bag {bag} does not hold what recorder_node wrote: {'; '.join(errors)}")
     from tactile_iht.eval.bags import evaluate_bag
-    ev = evaluate_bag(bag, object_name=a.object, tilt_deg=a.tilt, plots_dir=out / "plots")
+    from tactile_iht.io import BagError
+    try:
+        ev = evaluate_bag(bag, object_name=a.object, tilt_deg=a.tilt, plots_dir=out / "plots")
+    except BagError as e:
+        echo(f"[sim_graph] ERROR: bag {bag} cannot be evaluated: {e}")
+        return None, errors + [str(e)]
     m = ev.rollout.metrics
     echo(f"[sim_graph] bag {bag} (from the recorder's start, ramp included); metrics (paper): success {m.success}, max distance {m.max_distance_m * 100:.2f} cm, "
          f"average velocity {m.avg_velocity_m_s * 100:.3f} cm/s; plots: {', '.join(str(p) for p in ev.plots)}")
     for p in ev.problems:
-        echo(f"[sim_graph] bag note: {p}")
-    return m.as_dict()
+        # damage and count mismatches are in the ERROR line above; the rest are notes
+        if not (p.startswith("partial:") or "metadata.yaml says" in p or "metadata.yaml is missing" in p):
+            echo(f"[sim_graph] bag note: {p}")
+    return m.as_dict(), errors
 
 
 def main(argv: list[str] | None = None) -> int:
