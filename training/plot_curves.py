@@ -15,8 +15,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 TEACHER_KEYS = ["episode/disp", "episode/max_disp", "episode/reached", "episode/dropped", "episode/return",
+                "episode/overshoot", "episode/max_speed",
                 "charts/SPS", "losses/approx_kl", "losses/explained_variance"]
-STUDENT_KEYS = ["losses/loss_z", "losses/loss_a", "episode/disp", "episode/reached", "episode/dropped", "charts/SPS"]
+STUDENT_KEYS = ["losses/loss_z", "losses/loss_a", "eval/r2_z", "eval/dropped", "episode/disp", "episode/reached",
+                "episode/dropped", "charts/SPS"]
 
 
 def read(path: Path) -> dict[str, list[float]]:
@@ -33,7 +35,8 @@ def plot_run(name: str, csv_path: Path, out: Path, keys: list[str]) -> Path:
     ks = [k for k in keys if k in c]
     fig, axes = plt.subplots(2, (len(ks) + 1) // 2, figsize=(4 * ((len(ks) + 1) // 2), 6.5), squeeze=False)
     for ax, k in zip(axes.flat, ks):
-        ax.plot([s / 1e6 for s in c["step"]], c[k])
+        pts = [(s / 1e6, v) for s, v in zip(c["step"], c[k]) if v == v]   # rows without this tag are NaN
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="." if len(pts) < 30 else None)
         ax.set_title(k, fontsize=9)
         ax.set_xlabel("control steps (M)", fontsize=8)
         ax.grid(alpha=0.3)

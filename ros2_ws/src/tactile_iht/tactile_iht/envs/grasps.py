@@ -8,8 +8,10 @@ offsets that do not hold are rejected below), settle,
 and keep the grasp only if it passes the release's tests: every fingertip within 0.10 m of the
 object's axis segment (the release measured to the origin, which rejects every grasp of an object
 started off-centre), >= 2 fingertips touching the object, the object touching the palm pad, and the
-object at resting height on the pad; plus two of ours: it drifted < 5 mm during the final 1 s
-settle and its axis lies within 15 deg of the translation direction.
+object at resting height on the pad; plus three of ours: it drifted < 5 mm during the final 1 s
+settle, its axis lies within 15 deg of the translation direction, and its COM is within 4 cm of the
+pad centre along the axis (measured: the test cylinder held with its COM at -9 cm, off the pad,
+fell off a hand tilted 20 deg within 120 s while holding still).
 
 One file per object, ``tactile_iht/data/grasps/<object>.npz``: shapes (S, 2) (radius, length
 scale), hand_q (S, K, 16) rad CAN, target (S, K, 16), obj_pos (S, K, 3) world m, obj_quat (S, K, 4)
@@ -36,6 +38,7 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "grasps"
 TIP_RANGE = 0.10
 MAX_DRIFT = 0.005
 MAX_AXIS_TILT_DEG = 15.0
+MAX_COM_X = 0.04   # m: the COM starts over the pad (edges at +-4.82 cm), so a tilted hand does not tip it off
 
 
 def cache_path(obj: str, data_dir: Path | None = None) -> Path:
@@ -93,6 +96,9 @@ def check_grasp(model: mujoco.MjModel, data: mujoco.MjData, g, scale: float, obj
     pad_pos, pad_rot = pad_pose_world()
     z_pad = (pad_rot.T @ (g.obj_pos - pad_pos))[2]
     if z_pad < 0.5 * spec.rest_height * scale or g.drift > MAX_DRIFT:
+        return False
+    com = g.obj_pos + data.xmat[model.body("object").id].reshape(3, 3) @ model.body_ipos[model.body("object").id]
+    if abs((pad_rot.T @ (com - pad_pos))[0]) > MAX_COM_X:
         return False
     return abs(axis[1]) > np.cos(np.deg2rad(MAX_AXIS_TILT_DEG))
 
