@@ -72,6 +72,9 @@ class StudentConfig:
     """Long-context rows before them (0 = the release's context only)."""
     long_stride: int = 10
     """Steps between long-context rows (30 x 10 = 15 s)."""
+    ff_dim: int = 128
+    """Transformer feed-forward width of the encoder (measured: an update at batch 512 with the long
+    context takes 0.54 s at 256, 0.39 s at 128 on a loaded core; the release's PyTorch default is 2048)."""
     eval_every: int = 60_000
     """Env steps between held-out evaluations."""
     eval_envs: int = 24
@@ -136,20 +139,23 @@ def evaluate_student(student: Student, teacher, env: IHTEnv, steps: int, skip: i
     teacher's z over samples at least `skip` steps into their episode, and episode statistics."""
     obs, _ = env.reset(seed=seed)
     zs, zh = [], []
-    stats = EpisodeStats(window=100000)
+    first = np.ones(env.n, bool)            # still in its first episode
+    dropped = np.zeros(env.n, bool)
+    max_disp = np.zeros(env.n)
     for _ in range(steps):
         o, p, ph, th = _tensors(obs)
         mu, _, z_hat = student(o, ph, th)
         z = teacher.encode(p)
         keep = env.t >= skip
         zs.append(z.numpy()[keep]); zh.append(z_hat.numpy()[keep])
-        obs, _, _, _, info = env.step(mu.clamp(-1, 1).numpy())
-        stats.add(info.get("episode"))
+        obs, _, term, trunc, info = env.step(mu.clamp(-1, 1).numpy())
+        max_disp[first] = np.maximum(max_disp[first], info["disp"][first])
+        dropped |= term & first
+        first &= ~(term | trunc)
     zs, zh = np.concatenate(zs), np.concatenate(zh)
-    out = {"eval/r2_z": r2_score(zh, zs), "eval/mse_z": float(((zh - zs) ** 2).mean()),
-           "eval/var_z": float(zs.var(0).mean()), "eval/samples": float(len(zs))}
-    out.update({k.replace("episode/", "eval/"): v for k, v in stats.summary().items()})
-    return out
+    return {"eval/r2_z": r2_score(zh, zs), "eval/mse_z": float(((zh - zs) ** 2).mean()),
+            "eval/var_z": float(zs.var(0).mean()), "eval/samples": float(len(zs)),
+            "eval/dropped": float(dropped.mean()), "eval/max_disp": float(max_disp.mean())}
 
 
 def train(cfg: StudentConfig, teacher_path: Path, out: Path, resume: bool = False,
@@ -170,7 +176,8 @@ def train(cfg: StudentConfig, teacher_path: Path, out: Path, resume: bool = Fals
     ev_cfg.num_envs, ev_cfg.seed, ev_cfg.stagger_start = cfg.eval_envs, cfg.env.seed + 1000, False
     eval_env = IHTEnv(ev_cfg)
     ncfg = NetworkConfig.from_dict({**tck.network.to_dict(), "history": cfg.history,
-                                    "long_history": cfg.long_history, "long_stride": cfg.long_stride})
+                                    "long_history": cfg.long_history, "long_stride": cfg.long_stride,
+                                    "ff_dim": cfg.ff_dim})
     student = Student(ncfg)
     student.control = copy.deepcopy(teacher.control)   # frozen control policy (and its obs normalizer)
     for p in student.control.parameters():
@@ -245,7 +252,8 @@ def train(cfg: StudentConfig, teacher_path: Path, out: Path, resume: bool = Fals
             next_eval += cfg.eval_every
             log.log(steps, last_eval)
             print(f"[stage2 {cfg.modality}] {steps} steps: held-out R^2(z_hat, z) {last_eval['eval/r2_z']:.3f}, "
-                  f"drops {last_eval.get('eval/dropped', float('nan')):.2f}", flush=True)
+                  f"drops {last_eval['eval/dropped']:.2f}, "
+                  f"max displacement {100 * last_eval['eval/max_disp']:.2f} cm", flush=True)
         if n_roll % cfg.log_every == 0:
             sc = {f"losses/{k}": float(np.mean(v)) for k, v in acc.items() if k.startswith("loss")}
             sc["charts/SPS"] = N * cfg.horizon * cfg.log_every / (time.time() - log_t)

@@ -71,6 +71,14 @@ def test_checkpoint_problems_are_named(ckpt, tmp_path):
         load_runtime(PolicyNodeConfig(checkpoint=str(slow)))
     rt, path = load_runtime(PolicyNodeConfig(checkpoint=str(ckpt)))
     assert path == ckpt and rt.modality == "s3_axis"
+    assert rt.goal.tolist() == [0.04, 0.0, 0.0]                       # the checkpoint's default displacement
+    rt, _ = load_runtime(PolicyNodeConfig(checkpoint=str(ckpt), goal_m=0.07))
+    assert rt.goal.tolist() == [0.07, 0.0, 0.0] and rt.builder.goal[0].tolist() == pytest.approx([0.07, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"goal_m must be in \[0, 0.15\] m"):
+        PolicyNodeConfig(goal_m=0.3)
+    old = edited_checkpoint(ckpt, tmp_path / "old.pt", lambda raw: raw["spec"].update(version=1))
+    with pytest.raises(ValueError, match="version 1 is not supported.*retrain"):
+        load_runtime(PolicyNodeConfig(checkpoint=str(old)))
 
 
 class FakeHand:

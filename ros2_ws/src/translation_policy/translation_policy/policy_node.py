@@ -47,6 +47,10 @@ class PolicyNodeConfig:
     """Tactile modality this deployment provides/expects; "" = accept the checkpoint's."""
     history: int = 0
     """History length this deployment expects; 0 = accept the checkpoint's."""
+    goal_m: float = 0.0
+    """Goal: how far to move the object along the translation axis from where it is when the policy
+    starts, m (training drew 0.03-0.10 with the object's centre ending on the pad); 0 = the
+    checkpoint's default (PolicySpec.goal, 0.04)."""
     rate_hz: float = C.POLICY_HZ
     """Control rate, Hz; must equal the checkpoint's control rate."""
     ramp_s: float = 2.0
@@ -71,6 +75,8 @@ class PolicyNodeConfig:
                 raise ValueError(f"{name} must be in [0, {hi:g}] s, got {getattr(self, name)}")
         if not (0.0 < float(self.stale_s) <= 5.0):
             raise ValueError(f"stale_s must be in (0, 5] s, got {self.stale_s}")
+        if not (0.0 <= float(self.goal_m) <= 0.15):
+            raise ValueError(f"goal_m must be in [0, 0.15] m (0 = the checkpoint's default), got {self.goal_m}")
         if int(self.history) < 0:
             raise ValueError(f"history must be >= 0 (0 = the checkpoint's), got {self.history}")
 
@@ -94,6 +100,8 @@ def load_runtime(cfg: PolicyNodeConfig):
         raise ValueError(f"checkpoint {path} does not match this deployment: {e}") from None
     if abs(rt.spec.control_hz - float(cfg.rate_hz)) > 1e-9:
         raise ValueError(f"checkpoint {path} was trained at {rt.spec.control_hz} Hz but rate_hz is {cfg.rate_hz} Hz")
+    if float(cfg.goal_m) > 0.0:
+        rt.set_goal((float(cfg.goal_m), 0.0, 0.0))
     return rt, path
 
 
