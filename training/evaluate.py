@@ -15,7 +15,8 @@ Per episode (the two protocols):
 - paper: success = moved > 0 mm along the translation axis before any drop; distance = the maximum
   displacement before a drop (the paper's real-robot protocol, 5 rollouts of 120 s per cell);
 - strict: success = moved > 0.5 cm and never dropped in the episode;
-plus the drop rate, the goal reached (within 2.24 cm at any time) and the time to reach it.
+plus the drop rate, the goal reached (within the training's goal radius, 1 cm, at any time) and
+the time to reach it.
 Envs of one seed get the same objects, grasps and goals for every policy, so policy differences
 are paired per env (difference of means with a 95 % normal interval of the paired differences).
 """
@@ -100,6 +101,7 @@ def run_cell(actor: Actor, obj: str, tilt: float, episodes: int, seed: int, step
     env.close()
     tt = np.arange(steps + 1) * C.CONTROL_DT
     m = translation_metrics_batch(tt, pos, alive, success_threshold_m=0.0, goal=goal_world,
+                                  goal_tolerance_m=float(np.sqrt(env.cfg.reward.goal_eps_sq)),
                                   drop_height_m=DROP_HEIGHT_M, time_limit_s=steps * C.CONTROL_DT)
     out = []
     for i in range(episodes):
@@ -208,7 +210,7 @@ def markdown(summary: list[dict], comps: list[dict], header: str) -> str:
 HEADER = ("Simulation evaluation (`training.evaluate`): one episode per env, mean actions, training "
           "randomization. Paper protocol: success = moved > 0 mm before any drop, distance = max before a drop "
           "(mean ± std over those successes). Strict: moved > 0.5 cm and never dropped. Drop: the object 4 cm below "
-          "its start or off the pad. Goal reached: within 2.24 cm at any time. Intervals: Wilson (rates).")
+          "its start or off the pad. Goal reached: within 1 cm of the goal at any time. Intervals: Wilson (rates).")
 
 
 def write(rows: list[dict], out: Path) -> list[dict]:

@@ -49,7 +49,7 @@ def test_reward_terms_hand_computed():
     assert t["r_overshoot"][0] == 0.0 and t["r_speed"][0] == 0.0        # short of the goal, 1 cm/s
     tot = (700 * -0.0016 + 500 * t["r_rotp"][0] - 0.3 * 0.04 - 2.0 * 1.96 - 0.1 * 2.45 + 50 * t["r_force"][0])
     assert total_reward(t, cfg)[0] == pytest.approx(tot)
-    near = reward_terms(goal + 0.01, axis, np.array([0.27]), goal, q, q, qd, tau, np.array([True]), cfg, **kin)
+    near = reward_terms(goal + 0.005, axis, np.array([0.27]), goal, q, q, qd, tau, np.array([True]), cfg, **kin)
     assert near["r_goal"][0] == 1.0 and near["r_drop_terminal"][0] == 1.0
     low = reward_terms(np.array([[0.0, 0.0, -0.03]]), axis, np.array([0.27]), goal, q, q, qd, tau, np.array([False]), cfg,
                        **kin)

@@ -73,8 +73,10 @@ class RewardConfig:
     """x -((y_e1 - y_e2)^2 + (z_e1 - z_e2)^2): the object axis leaving the translation direction."""
     goal: float = 10.0
     """x [||p - g||^2 < goal_eps_sq]."""
-    goal_eps_sq: float = 0.0005
-    """m^2 (distance 2.236 cm)."""
+    goal_eps_sq: float = 0.0001
+    """m^2: within 1 cm of the goal. The release's 0.0005 (2.24 cm) is most of a 3-7 cm goal: a
+    teacher trained with it moved 2.5 cm toward goals of 4.2 cm on average (0.63 M steps) and sat
+    inside the bonus radius, where -700 d^2 costs only 0.28 per step against the +10 bonus."""
     drop: float = 1000.0
     """x clip(z_pad - drop_height, -1, 0)."""
     drop_height: float = -0.01
