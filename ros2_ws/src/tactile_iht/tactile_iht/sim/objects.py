@@ -76,11 +76,12 @@ OBJECTS: dict[str, ObjectSpec] = {
             Part("box", (0.016, 0.0125, 0.15), pos=(0.0, 0.0, -0.035), mass=0.084, rgba=(0.6, 0.4, 0.2, 1)),
             Part("box", (0.10, 0.032, 0.035), pos=(0.0, 0.0195, 0.15), mass=0.200, rgba=(0.5, 0.5, 0.55, 1)),
         ),
-        mass=0.284, half_length=0.185, rest_height=0.0125, start_axis_sign=-1.0, start_shift=0.0818,
-        start_range=(-0.015, 0.01),
+        mass=0.284, half_length=0.185, rest_height=0.0125, start_axis_sign=-1.0, start_shift=0.053,
+        start_range=(0.0, 0.03),
         description="hammer: 37 x 6.4 x 20 cm, 284 g, COM near the head-handle joint (9.5 cm from the origin "
-                    "toward the head); it lies flat (head and handle undersides flush) with the handle on the pad; the head rests "
-                    "against the thumb, which holds the COM 1.3-1.8 cm inside the index-side pad edge"),
+                    "toward the head); it lies flat (head and handle undersides flush) with the handle on the pad, the head just past "
+                    "the index-side palm edge against the thumb and the COM 0.5 cm inside the pad edge; the "
+                    "grasp caches start it up to 3 cm further onto the pad"),
     "screwdriver": ObjectSpec(
         name="screwdriver",
         parts=(
