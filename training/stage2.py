@@ -64,7 +64,7 @@ class StudentConfig:
     """Weight of MSE(z_hat, z)."""
     action_weight: float = 1.0
     """Weight of MSE(a_hat, a) through the frozen control policy."""
-    mix_steps: int = 150_000
+    mix_steps: int = 100_000
     """Env steps over which the teacher-driven share of episodes falls from 1 to 0 (DAgger's beta)."""
     history: int = 30
     """Recent steps in the student's context (the release's 1.5 s)."""
