@@ -108,3 +108,39 @@ def test_bad_parameters_exit_2_naming_the_problem(overrides, expect):
     assert code == 2, out
     assert expect in out, out
     assert "Traceback" not in out, out
+
+
+def test_start_on_request_holds_time_at_zero_until_start(tmp_path):
+    """start_on_request: only /clock at 0 and no samples (nothing to act on) until ~/start; then
+    time runs from 0 and the samples flow."""
+    mon = GraphMonitor("test_sim_hold_monitor", topics=(C.TOPIC_CLOCK, C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_STATES))
+    mon.start()
+    sup = Supervisor([sim_proc(start_on_request=True)], tmp_path / "logs")
+    sup.start()
+    try:
+        t_end = time.monotonic() + 30
+        while mon.count(C.TOPIC_CLOCK) < 20:   # held: /clock at 0, 20 Hz
+            assert time.monotonic() < t_end, (tmp_path / "logs" / "sim_node.log").read_text()
+            sup.check()
+            time.sleep(0.1)
+        time.sleep(0.5)
+        assert set(mon.stamps[C.TOPIC_CLOCK]) == {0.0}
+        assert mon.count(C.TOPIC_OBJECT_POSE) == 0 and mon.count(C.TOPIC_JOINT_STATES) == 0
+        cli = mon.node.create_client(Trigger, "/sim_node/start")
+        assert cli.wait_for_service(timeout_sec=10.0)
+        fut = cli.call_async(Trigger.Request())   # answered through the monitor's executor thread
+        t_end = time.monotonic() + 10
+        while not fut.done():
+            assert time.monotonic() < t_end
+            time.sleep(0.05)
+        assert fut.result().success and fut.result().message == "starting the simulation"
+        t_end = time.monotonic() + 10
+        while mon.count(C.TOPIC_OBJECT_POSE) < 50:
+            assert time.monotonic() < t_end
+            time.sleep(0.1)
+        assert min(mon.stamps[C.TOPIC_OBJECT_POSE]) < 0.05   # from the start, nothing skipped
+        mon.node.destroy_client(cli)
+    finally:
+        codes = sup.stop()
+        mon.stop()
+    assert codes == {"sim_node": 0}, codes

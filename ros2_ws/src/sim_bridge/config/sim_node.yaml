@@ -14,6 +14,7 @@ sim_node:
     overlay: ""                 # mismatch overlay YAML (python -m tactile_iht.mismatch -> overlay.yaml); "" = none
     real_time_factor: 1.0       # 0 = as fast as possible
     start_paused_s: 0.0
+    start_on_request: false     # true: hold time at 0 until ~/start (the supervisor, once every listener hears every publisher)
     publish_model_signs: true   # raw mode: skin-model signs on /sim/reskin/model_tactile
     lockstep: false             # true: wait for the policy at each 1/20 s boundary (use with real_time_factor 0)
     lockstep_timeout_s: 1.0

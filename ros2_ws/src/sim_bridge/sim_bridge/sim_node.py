@@ -2,7 +2,8 @@
 
 Subscribes /allegro/joint_cmd (by joint name, reliable depth 1). Publishes /allegro/joint_states
 (300 Hz), /reskin/tactile or /reskin/raw (78 Hz, `tactile_mode`), /object/pose (240 Hz, world),
-/clock (every physics step) and /diagnostics (1 Hz). Service ~/reset (std_srvs/Trigger).
+/clock (every physics step) and /diagnostics (1 Hz). Services ~/reset and ~/start
+(std_srvs/Trigger; ~/start ends the hold of `start_on_request`).
 
 Parameter `overlay` (path, "" = none): a mismatch overlay YAML (docs/mismatch.md) applied to the
 world's model, published joint states and raw field (WorldConfig.overlay).
@@ -48,6 +49,10 @@ class SimNodeConfig(WorldConfig):
     """Sim seconds per wall second; 0 = as fast as possible (consumers follow /clock)."""
     start_paused_s: float = 0.0
     """Wall seconds to hold time at 0 after start-up (lets subscribers connect before t advances)."""
+    start_on_request: bool = False
+    """Hold time at 0 after start-up, publishing only /clock (no samples, so no node can act yet),
+    until ~/start is called: the supervisor calls it once every listener hears every publisher,
+    so that the episode's first samples and the policy's first action reach all of them."""
     publish_model_signs: bool = True
     """Raw mode: also publish the skin model's clean signs on /sim/reskin/model_tactile (for comparison)."""
     lockstep: bool = False
@@ -87,6 +92,8 @@ class SimNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
         self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self._start_req = threading.Event()
+        self.create_service(Trigger, "~/start", self._on_start)
         self._lock = threading.Lock()
         self._cmd: np.ndarray | None = None
         self._cmd_stamp = -np.inf           # newest command stamp, s (lockstep)
@@ -126,6 +133,15 @@ class SimNode(Node):
             self._counts["cmds"] += 1
             self._cmd_stamp = max(self._cmd_stamp, seconds_from_stamp(msg.header.stamp))
         self._cmd_event.set()
+
+    def _on_start(self, request, response):
+        response.success = True
+        response.message = ("already started" if self._start_req.is_set() or not self.cfg.start_on_request
+                            else "starting the simulation")
+        if not self._start_req.is_set() and self.cfg.start_on_request:
+            self.get_logger().info("~/start: starting the simulation")
+        self._start_req.set()
+        return response
 
     def _on_reset(self, request, response):
         self._reset_done.clear()
@@ -173,7 +189,8 @@ class SimNode(Node):
         period = self.world.dt / rtf if rtf > 0 else 0.0
         # Hold time at 0 while subscribers connect: publish the start state at t = 0 meanwhile.
         t_end_pause = time.monotonic() + self.cfg.start_paused_s
-        while not self._stop.is_set() and time.monotonic() < t_end_pause:
+        while not self._stop.is_set() and (time.monotonic() < t_end_pause or
+                                           (self.cfg.start_on_request and not self._start_req.is_set())):
             self.pub_clock.publish(Clock(clock=stamp_from_seconds(0.0)))
             time.sleep(0.05)
         deadline = time.monotonic()
