@@ -1,9 +1,20 @@
 """recorder_node: records the graph's topics to a rosbag2 directory (MCAP), like
 ``ros2 bag record``, through tactile_iht.io.BagWriter.
 
-Each topic is subscribed once a publisher exists, with a QoS adapted to its publishers (best
-effort if any publisher is best effort, transient local only if all are) and a deep queue;
-messages arrive serialized (``raw=True``) and are written as they are, never deserialized.
+The contract topics (iht_bringup.graph_monitor.TOPICS) are subscribed at start with the
+contract's QoS, before any publisher exists: a publisher that appears later is matched in the
+same discovery exchange that makes it known (both sides), not after the next discovery tick and
+a second exchange for a new subscription, so a publisher the recorder has found already sends to
+it (what sim_graph relies on when it waits for the recording lines). Any other topic is subscribed once
+a publisher exists. Either way the QoS follows the publishers (best effort if any publisher is
+best effort, transient local only if all are; a subscription is replaced when a publisher it
+cannot match appears) with a deep queue. A topic enters the bag (channel record, offered QoS
+in metadata.yaml) when its publisher is discovered or its first message arrives, whichever is
+first, with one log line, ``recording <topic> [<type>] ...`` (sim_graph waits for these lines
+before it lets the simulation start); its first message is one more, ``receiving <topic>``.
+Messages arrive serialized (``raw=True``) and are written as they are, never deserialized. The
+timers (drain, discovery, flush) run on the steady clock even with use_sim_time: a simulation
+that holds its time still must not stop the drain.
 
 Why a drain timer: rclpy's executor costs several hundred microseconds of CPU per callback
 (it rebuilds its wait set each time), which at ~900 messages/s is most of a core on a busy
@@ -29,11 +40,14 @@ import os
 import time
 from dataclasses import dataclass
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from tactile_iht.io import TOPIC_TYPES, BagWriter, qos_dict
 from tactile_iht.rosutil import declare_config, run_node
+
+from .graph_monitor import TOPICS as CONTRACT_TOPICS
 
 
 @dataclass
@@ -94,19 +108,34 @@ class RecorderNode(Node):
         self.writer = BagWriter(out, chunk_size=self.cfg.chunk_size, flush_interval_s=self.cfg.flush_interval_s,
                                 compression=self.cfg.compression, custom_data=parse_labels(self.cfg.labels))
         self._subs: dict[str, tuple[object, str]] = {}  # topic -> (subscription, reliability)
+        self._types: dict[str, str] = {}  # topic -> message type of its subscription
+        self._in_bag: set[str] = set()  # topics with a channel in the bag
+        self._receiving: set[str] = set()  # topics with a message taken (logged once)
         self._refused: set[str] = set()  # topics already reported as unrecordable (log once)
         # Owns the subscriptions; never added to an executor (see the module docstring).
         self._io = Node(f"{self.get_name()}_io", context=self.context, start_parameter_services=False)
+        for topic in self.cfg.topics:
+            if topic in CONTRACT_TOPICS and topic in TOPIC_TYPES:
+                contract = CONTRACT_TOPICS[topic][1]
+                self._subscribe(topic, TOPIC_TYPES[topic], QoSProfile(
+                    history=HistoryPolicy.KEEP_LAST, depth=self.cfg.queue_depth,
+                    reliability=contract.reliability, durability=contract.durability))
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._closed = False
-        self._timers = [self.create_timer(self.cfg.drain_period_s, self._drain),
-                        self.create_timer(self.cfg.discovery_period_s, self._discover),
-                        self.create_timer(min(0.5, self.cfg.flush_interval_s), self.writer.flush_if_due)]
+        # Wall-clock timers, whatever use_sim_time says: on the node clock a simulation that holds
+        # its time still (lockstep, waiting for the policy's first command) would stop the drain,
+        # and the queues would fill with nothing taken.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timers = [self.create_timer(self.cfg.drain_period_s, self._drain, clock=steady),
+                        self.create_timer(self.cfg.discovery_period_s, self._discover, clock=steady),
+                        self.create_timer(min(0.5, self.cfg.flush_interval_s), self.writer.flush_if_due, clock=steady)]
         self.get_logger().info(f"recording {len(self.cfg.topics)} topics to {self.writer.path}")
         self._discover()
 
-    def _adapted_qos(self, topic: str) -> tuple[QoSProfile, list[dict], str] | None:
-        pubs = self.get_publishers_info_by_topic(topic)
+    def _adapted_qos(self, topic: str, msgtype: str | None = None) -> tuple[QoSProfile, list[dict], str] | None:
+        """The QoS for topic's publishers (those of msgtype, if given), their offered profiles and
+        the reliability chosen; None without such a publisher."""
+        pubs = [p for p in self.get_publishers_info_by_topic(topic) if msgtype is None or p.topic_type == msgtype]
         if not pubs:
             return None
         profiles = [p.qos_profile for p in pubs]
@@ -119,33 +148,52 @@ class RecorderNode(Node):
                             _qos_name(q.liveliness)) for q in profiles]
         return qos, offered, _qos_name(qos.reliability)
 
+    def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> bool:
+        try:
+            cls = _message_class(msgtype)
+        except (ImportError, AttributeError, ValueError) as e:
+            self._refuse(topic, f"{topic}: cannot load message type {msgtype!r} ({e}); not recorded")
+            return False
+        sub = self._io.create_subscription(cls, topic, lambda _msg: None, qos, raw=True)
+        self._subs[topic] = (sub, _qos_name(qos.reliability))
+        self._types[topic] = msgtype
+        return True
+
+    def _add_to_bag(self, topic: str, offered: list[dict] | None = None) -> None:
+        """The topic's channel in the bag, with its publishers' offered QoS (once per topic)."""
+        if topic in self._in_bag:
+            return
+        if offered is None:
+            adapted = self._adapted_qos(topic, self._types[topic])
+            offered = adapted[1] if adapted is not None else []
+        self.writer.add_topic(topic, self._types[topic], offered)
+        self._in_bag.add(topic)
+        sub_rel = self._subs[topic][1] if topic in self._subs else "?"
+        self.get_logger().info(f"recording {topic} [{self._types[topic]}] ({sub_rel}, depth {self.cfg.queue_depth})")
+
     def _discover(self) -> None:
-        graph = dict(self.get_topic_names_and_types())
         for topic in self.cfg.topics:
-            adapted = self._adapted_qos(topic)
-            if adapted is None:
+            # The publishers' types, not the graph's: the graph also lists this node's own
+            # subscription (contract topics are subscribed before any publisher exists).
+            types = sorted({p.topic_type for p in self.get_publishers_info_by_topic(topic)})
+            if not types:
                 continue
-            qos, offered, reliability = adapted
+            msgtype = TOPIC_TYPES.get(topic) or types[0]
+            if msgtype not in types:
+                self._refuse(topic, f"{topic} is published as {types}, expected {msgtype}; not recorded")
+                continue
+            qos, offered, reliability = self._adapted_qos(topic, msgtype)
             if topic in self._subs:
                 if self._subs[topic][1] == "reliable" and reliability != "reliable":
                     # A best-effort publisher joined: a reliable subscription would never match it.
                     self.get_logger().warn(f"{topic}: a best-effort publisher appeared; resubscribing best effort")
+                    self._drain_topic(topic)   # what the old subscription holds is written first
                     self._io.destroy_subscription(self._subs.pop(topic)[0])
-                else:
+                elif topic in self._in_bag:
                     continue
-            msgtype = TOPIC_TYPES.get(topic) or next(iter(graph.get(topic, [])), "")
-            if topic in graph and msgtype not in graph[topic]:
-                self._refuse(topic, f"{topic} is published as {graph[topic]}, expected {msgtype}; not recorded")
+            if topic not in self._subs and not self._subscribe(topic, msgtype, qos):
                 continue
-            try:
-                cls = _message_class(msgtype)
-            except (ImportError, AttributeError, ValueError) as e:
-                self._refuse(topic, f"{topic}: cannot load message type {msgtype!r} ({e}); not recorded")
-                continue
-            self.writer.add_topic(topic, msgtype, offered)
-            sub = self._io.create_subscription(cls, topic, lambda _msg: None, qos, raw=True)
-            self._subs[topic] = (sub, reliability)
-            self.get_logger().info(f"recording {topic} [{msgtype}] ({reliability}, depth {self.cfg.queue_depth})")
+            self._add_to_bag(topic, offered)
 
     def _refuse(self, topic: str, text: str) -> None:
         if topic not in self._refused:
@@ -156,18 +204,26 @@ class RecorderNode(Node):
         """Take the waiting messages from every subscription and write them: at most one queue
         depth per subscription per call (what its queue can hold), so a publisher faster than
         the writer cannot keep one call, or the final drain of close(), going for ever."""
+        for topic in list(self._subs):
+            self._drain_topic(topic)
+
+    def _drain_topic(self, topic: str) -> None:
         write, clock, depth = self.writer.write, self.get_clock(), self.cfg.queue_depth
-        for topic, (sub, _) in list(self._subs.items()):
-            with sub.handle:
-                for _ in range(depth):
-                    taken = sub.handle.take_message(sub.msg_type, True)
-                    if taken is None:
-                        break
-                    data, info = taken
-                    recv = info.get("received_timestamp", 0)
-                    if self._sim_time or not recv:
-                        recv = clock.now().nanoseconds
-                    write(topic, data, recv, info.get("source_timestamp") or None)
+        sub = self._subs[topic][0]
+        with sub.handle:
+            for _ in range(depth):
+                taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is None:
+                    break
+                if topic not in self._receiving:
+                    self._receiving.add(topic)
+                    self._add_to_bag(topic)   # (before its publisher's discovery tick)
+                    self.get_logger().info(f"receiving {topic}")
+                data, info = taken
+                recv = info.get("received_timestamp", 0)
+                if self._sim_time or not recv:
+                    recv = clock.now().nanoseconds
+                write(topic, data, recv, info.get("source_timestamp") or None)
 
     def close(self) -> None:
         """Finish the recording (run_node calls it after the spin loop, the context still up):
