@@ -1,6 +1,8 @@
 # docker compose -f docker/compose.yaml <service>     (build context: the repository root)
-#   sim            the simulated graph for one episode via the supervisor, bag + metrics in ./runs/sim
-#   sim-launch     the same graph through ros2 launch (no supervisor, runs until Ctrl-C)
+#   sim            the simulated graph for one episode via the supervisor, bag + metrics in
+#                  ./runs/sim_graph/<UTC time>/ (a new folder per run)
+#   sim-launch     the same graph through ros2 launch (no supervisor, runs until Ctrl-C), bag in
+#                  ./runs/sim_launch/bag_<UTC time>/ (a new bag per launch; hardware likewise)
 #   hardware       the robot graph: ReSkin over serial, Allegro over SocketCAN (see docker/README.md)
 x-common: &common
   build:
@@ -18,7 +20,8 @@ x-common: &common
 services:
   sim:
     <<: *common
-    command: ["python3", "-m", "iht_bringup.sim_graph", "--record", "--out", "/ws/runs/sim"]
+    # no --out: each run writes to its own runs/sim_graph/<UTC time>/ (the working directory is /ws)
+    command: ["python3", "-m", "iht_bringup.sim_graph", "--record"]
 
   sim-launch:
     <<: *common

@@ -40,6 +40,21 @@ def test_compose_services_run_existing_entry_points():
     assert "/dev/reskin:/dev/reskin" in services["hardware"]["devices"]
 
 
+def test_no_compose_service_fixes_the_bag_folder():
+    """A second run must not meet the first run's bag: the supervisor service takes its default,
+    new run folder (no --out), the launch services an output folder in which each launch makes
+    bag_<UTC time>."""
+    services = yaml.safe_load((DOCKER / "compose.yaml").read_text())["services"]
+    assert "--out" not in services["sim"]["command"], services["sim"]["command"]
+    for name in ("sim-launch", "hardware"):
+        outputs = [a for a in services[name]["command"] if a.startswith("output:=")]
+        assert len(outputs) == 1 and not outputs[0].rstrip("/").endswith("/bag"), services[name]["command"]
+    launch_dir = ROOT / "ros2_ws/src/iht_bringup/launch"
+    for f in ("sim_graph.launch.py", "hardware_graph.launch.py"):
+        text = (launch_dir / f).read_text()
+        assert "launch_outputs(" in text and '"bag")' not in text, f
+
+
 def test_udev_rule_names_the_reskin_board():
     rule = (DOCKER / "99-reskin.rules").read_text()
     line = [l for l in rule.splitlines() if l and not l.startswith("#")][0]

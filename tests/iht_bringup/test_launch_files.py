@@ -2,6 +2,7 @@
 exactly the supervisor's process list with its parameter files; every parameter file exists."""
 import ast
 import importlib.util
+import re
 import sys
 import types
 from pathlib import Path
@@ -66,7 +67,18 @@ def test_sim_launch_matches_the_supervisor(monkeypatch, tmp_path):
         assert n["parameters"][:-1] == p.params_paths()
     sim = nodes[0]["parameters"][-1]
     assert sim["object"] == "hammer" and sim["tilt_deg"] == 15.0 and sim["tactile_mode"] == "raw"
-    assert nodes[3]["parameters"][-1]["output"] == str(tmp_path / "bag")
+    bag = Path(nodes[3]["parameters"][-1]["output"])
+    assert bag.parent == tmp_path and re.fullmatch(r"bag_\d{8}-\d{6}", bag.name), bag   # one bag per launch
+
+
+@pytest.mark.parametrize("name", ["sim_graph.launch.py", "hardware_graph.launch.py"])
+def test_a_launch_refuses_an_existing_bag_folder_before_any_node(name, monkeypatch, tmp_path):
+    from iht_bringup import graph
+    _stub_launch(monkeypatch)
+    monkeypatch.setattr(graph, "utc_stamp", lambda: "20261219-120000")
+    (tmp_path / "bag_20261219-120000").mkdir()
+    with pytest.raises(FileExistsError, match=f"the bag folder {tmp_path / 'bag_20261219-120000'} already exists"):
+        _evaluate(LAUNCH_DIR / name, {"record": "true", "output": str(tmp_path)})
 
 
 def test_hardware_launch_matches_the_graph(monkeypatch):

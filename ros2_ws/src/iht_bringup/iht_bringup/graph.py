@@ -6,8 +6,10 @@ cannot drift apart. No rclpy and no launch imports here.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 
+RUN_STAMP = "%Y%m%d-%H%M%S"                   # UTC time in run and bag folder names
 SIM_GRAPH_PARAMS = "sim_graph.yaml"          # iht_bringup/config: sim-specific overrides (use_sim_time)
 HARDWARE_GRAPH_PARAMS = "hardware_graph.yaml"
 
@@ -104,3 +106,20 @@ def hardware_graph(record: bool = False, viewer: bool = False, policy: dict | No
         procs.append(NodeProc("viewer_node", "iht_bringup", "viewer_node", _own("viewer_node", "iht_bringup", HARDWARE_GRAPH_PARAMS),
                               dict(viewer_params or {})))
     return procs
+
+
+def utc_stamp() -> str:
+    return time.strftime(RUN_STAMP, time.gmtime())
+
+
+def launch_outputs(output: str, stamp: str | None = None) -> tuple[str, str]:
+    """(bag folder, .rrd file) of one launch: <output>/bag_<UTC time> and <output>/viewer_<UTC time>.rrd,
+    so that every launch records to its own bag (the recorder refuses an existing folder). Raises
+    FileExistsError naming the bag folder if it exists already, before anything starts."""
+    stamp = stamp or utc_stamp()
+    out = os.path.abspath(output)
+    bag = os.path.join(out, f"bag_{stamp}")
+    if os.path.exists(bag):
+        raise FileExistsError(f"output:={output}: the bag folder {bag} already exists (a bag is never overwritten); "
+                              "launch again in a second or give another output")
+    return bag, os.path.join(out, f"viewer_{stamp}.rrd")

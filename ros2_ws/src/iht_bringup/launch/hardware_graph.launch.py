@@ -3,38 +3,38 @@
 
 The robot graph: reskin_node (serial) -> binarizer_node -> policy_node -> allegro_node (CAN, 300 Hz
 PD), with the process list and parameter files of iht_bringup/graph.py (hardware_graph). Device
-set-up: docker/README.md (udev rule for the ReSkin board, SocketCAN at 1 Mbit/s).
+set-up: docker/README.md (udev rule for the ReSkin board, SocketCAN at 1 Mbit/s). Each launch
+records to its own bag, <output>/bag_<UTC time>; an existing bag folder is refused before any
+node starts.
 """
-import os
-
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from iht_bringup.graph import hardware_graph
+from iht_bringup.graph import hardware_graph, launch_outputs
 
 ARGS = {
     "reskin_port": ("/dev/reskin", "ReSkin serial device (docker/99-reskin.rules makes /dev/reskin)"),
     "can_channel": ("can0", "SocketCAN interface of the Allegro hand"),
     "checkpoint": ("", "policy checkpoint; empty = the packaged s3_axis.pt"),
-    "record": ("false", "run recorder_node (bag in <output>/bag)"),
-    "viewer": ("false", "run viewer_node (rerun, <output>/viewer.rrd)"),
-    "output": ("runs/hardware", "output folder for the bag and the .rrd"),
+    "record": ("false", "run recorder_node (bag in <output>/bag_<UTC time>)"),
+    "viewer": ("false", "run viewer_node (rerun, <output>/viewer_<UTC time>.rrd)"),
+    "output": ("runs/hardware", "output folder for the bags and .rrd files, one of each per launch"),
     "labels": ("", "recorder labels, e.g. policy=s3_axis,object=hammer,tilt_deg=15"),
 }
 
 
 def _nodes(context):
     v = {k: LaunchConfiguration(k).perform(context) for k in ARGS}
-    out = os.path.abspath(v["output"])
     truthy = lambda s: s.lower() in ("1", "true", "yes")
+    bag, rrd = launch_outputs(v["output"])   # FileExistsError: nothing started
     procs = hardware_graph(
         record=truthy(v["record"]), viewer=truthy(v["viewer"]),
         policy={"checkpoint": v["checkpoint"]} if v["checkpoint"] else {},
-        recorder={"output": os.path.join(out, "bag"), "labels": v["labels"]},
+        recorder={"output": bag, "labels": v["labels"]},
         reskin={"port": v["reskin_port"]}, allegro={"can_channel": v["can_channel"]},
-        viewer_params={"rrd_path": os.path.join(out, "viewer.rrd")})
+        viewer_params={"rrd_path": rrd})
     return [Node(package=p.package, executable=p.executable, name=p.name, output="screen",
                  parameters=[*p.params_paths(), p.overrides]) for p in procs]
 

@@ -2,17 +2,17 @@
 [checkpoint:=PATH] [record:=false] [viewer:=false] [output:=runs/sim_graph] [real_time_factor:=1.0]
 
 The simulated graph for a real ROS 2 install: the same process list and parameter files as the
-supervisor (`sim_graph`, iht_bringup/graph.py). Without launch_ros (the pip-wheel set-up) use
+supervisor (`sim_graph`, iht_bringup/graph.py). Each launch records to its own bag,
+<output>/bag_<UTC time> (and <output>/viewer_<UTC time>.rrd); an existing bag folder is refused
+before any node starts. Without launch_ros (the pip-wheel set-up) use
 `python -m iht_bringup.sim_graph`, which also supervises, times the episode and evaluates it.
 """
-import os
-
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from iht_bringup.graph import sim_graph
+from iht_bringup.graph import launch_outputs, sim_graph
 
 ARGS = {
     "object": ("cylinder", "sim object: cylinder, cylinder_train, hammer, screwdriver, bottle"),
@@ -21,24 +21,24 @@ ARGS = {
     "seed": ("0", "sim noise seed"),
     "checkpoint": ("", "policy checkpoint; empty = the packaged s3_axis.pt"),
     "real_time_factor": ("1.0", "sim seconds per wall second (0 = as fast as possible)"),
-    "record": ("false", "run recorder_node (bag in <output>/bag)"),
-    "viewer": ("false", "run viewer_node (rerun, <output>/viewer.rrd)"),
-    "output": ("runs/sim_graph", "output folder for the bag and the .rrd"),
+    "record": ("false", "run recorder_node (bag in <output>/bag_<UTC time>)"),
+    "viewer": ("false", "run viewer_node (rerun, <output>/viewer_<UTC time>.rrd)"),
+    "output": ("runs/sim_graph", "output folder for the bags and .rrd files, one of each per launch"),
 }
 
 
 def _nodes(context):
     v = {k: LaunchConfiguration(k).perform(context) for k in ARGS}
-    out = os.path.abspath(v["output"])
     truthy = lambda s: s.lower() in ("1", "true", "yes")
+    bag, rrd = launch_outputs(v["output"])   # FileExistsError: nothing started
     procs = sim_graph(
         v["mode"], record=truthy(v["record"]), viewer=truthy(v["viewer"]),
         sim={"object": v["object"], "tilt_deg": float(v["tilt_deg"]), "seed": int(v["seed"]),
              "real_time_factor": float(v["real_time_factor"])},
         policy={"checkpoint": v["checkpoint"]} if v["checkpoint"] else {},
-        recorder={"output": os.path.join(out, "bag"),
+        recorder={"output": bag,
                   "labels": f"object={v['object']},tilt_deg={v['tilt_deg']},seed={v['seed']},mode={v['mode']}"},
-        viewer_params={"rrd_path": os.path.join(out, "viewer.rrd"), "scene_object": v["object"]})
+        viewer_params={"rrd_path": rrd, "scene_object": v["object"]})
     return [Node(package=p.package, executable=p.executable, name=p.name, output="screen",
                  parameters=[*p.params_paths(), p.overrides]) for p in procs]
 
