@@ -2,6 +2,7 @@
 hand, the raw path through binarizer_node, clean shutdown; the sim_graph command end to end; bad
 input."""
 import json
+import re
 import subprocess
 import sys
 import time
@@ -141,8 +142,10 @@ def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
     assert r.returncode == 0, text
     assert "object displacement along the translation axis (world +y)" in text
     assert "exit codes: sim_node=0, policy_node=0" in text
-    s = json.loads((out / "summary.json").read_text())
-    assert s["policy_time_s"] >= 1.9
+    s = json.loads((out / "summary.json").read_text(), parse_constant=_no_constant)   # strict JSON
+    assert s["policy_time_s"] == pytest.approx(2.0, abs=0.01)   # the episode, from the first action
+    assert f"policy acting from sim time {s['policy_first_action_s']:.2f} s" in text
+    assert s["errors"] == [] and s["result"] and text.rstrip().splitlines()[-1] == f"[sim_graph] result: {s['result']}"
     assert s["displacement_m"] == pytest.approx(s["end_pos"][1] - s["start_pos"][1])
     pm = s["policy_metrics"]   # the paper's metrics (tactile_iht.eval) over the same poses
     if not pm["dropped"]:
@@ -159,25 +162,93 @@ def test_sim_graph_command_runs_an_episode_and_reports(ckpt, tmp_path):
     assert max(ticks["tactile_age_s"]) <= 2.0 / C.RESKIN_HZ, ticks["tactile_age_s"]
 
 
-def test_sim_graph_bad_input(ckpt, tmp_path, capsys):
+def _no_constant(name):
+    raise ValueError(f"not strict JSON: {name}")
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--object", "teapot"], "argument --object: unknown object 'teapot'; allowed: bottle, cylinder"),
+    (["--episode-s", "-5"], "argument --episode-s: must be > 0 s, got -5"),
+    (["--episode-s", "0"], "argument --episode-s: must be > 0 s, got 0"),
+    (["--duration", "0"], "argument --duration: must be > 0 s, got 0"),
+    (["--tilt", "95"], "argument --tilt: must be in [-45, 45] degrees (the scene's hand tilt), got 95"),
+    (["--tilt", "-45.5"], "argument --tilt: must be in [-45, 45] degrees"),
+    (["--real-time-factor", "-1"], "argument --real-time-factor: must be in [0, 100]"),
+    (["--seed", "-1"], "argument --seed: must be an integer >= 0, got -1"),
+    (["--checkpoint", "missing.pt"], "--checkpoint missing.pt: no such file"),
+    (["--param", "planner_node.speed:=1"], "unknown node(s) ['planner_node']"),
+    (["--param", "policy_node.ramp_s=1"], "node_name.parameter:=value"),
+])
+def test_sim_graph_bad_input_is_one_line_before_anything_starts(args, says, ckpt, tmp_path, capsys, monkeypatch):
     from iht_bringup.sim_graph import main
-    out = ["--out", str(tmp_path / "o"), "--checkpoint", str(ckpt)]
-    assert main(["--object", "teapot", *out]) == 2
-    assert "unknown object 'teapot'" in capsys.readouterr().err
-    assert main(["--param", "planner_node.speed:=1", *out]) == 2
-    assert "unknown node(s) ['planner_node']" in capsys.readouterr().err
-    assert main(["--param", "policy_node.ramp_s=1", *out]) == 2
-    assert "node_name.parameter:=value" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "o"
+    argv = ["--out", str(out), *([] if "--checkpoint" in args else ["--checkpoint", str(ckpt)]), *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "error" in ln]
+    assert len(lines) == 1 and says in lines[0], err
+    assert not out.exists() and not (tmp_path / "runs").exists()   # nothing started, nothing written
 
 
-def test_a_node_that_dies_stops_the_graph_with_its_reason(tmp_path):
+def test_an_existing_bag_folder_is_refused_before_anything_starts(ckpt, tmp_path, capsys):
+    from iht_bringup.sim_graph import main
+    out = tmp_path / "o"
+    (out / "bag").mkdir(parents=True)
+    assert main(["--out", str(out), "--checkpoint", str(ckpt), "--record"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"the bag folder {out / 'bag'} already exists" in err[0], err
+    assert sorted(p.name for p in out.iterdir()) == ["bag"]   # no logs: nothing started
+
+
+def test_each_run_gets_its_own_folder(tmp_path):
+    from iht_bringup.sim_graph import new_run_dir
+    a, b = new_run_dir(tmp_path), new_run_dir(tmp_path)   # within the same second
+    assert a != b and a.is_dir() and b.is_dir() and b.name.startswith(a.name)
+
+
+def test_summary_json_is_strict(tmp_path):
+    from iht_bringup.sim_graph import write_json
+    write_json(tmp_path / "s.json", {"a": float("nan"), "b": [np.inf, -np.inf, np.float64(1.5)], "c": np.int64(3),
+                                     "d": np.array([1.0, np.nan]), "e": {"f": np.bool_(True)}, "p": tmp_path})
+    assert json.loads((tmp_path / "s.json").read_text(), parse_constant=_no_constant) == \
+        {"a": None, "b": [None, None, 1.5], "c": 3, "d": [1.0, None], "e": {"f": True}, "p": str(tmp_path)}
+
+
+def test_the_result_line_says_what_happened():
+    from iht_bringup.sim_graph import result_line
+    held = {"max_distance_m": 0.0853, "dropped": False, "drop_time_s": float("nan"), "duration_s": 20.0}
+    assert result_line(held, 20.0) == "moved 8.53 cm, held to the end (20.0 s of policy time)"
+    dropped = {"max_distance_m": 0.0560, "dropped": True, "drop_time_s": 7.3}
+    assert result_line(dropped, 20.0) == "moved 5.60 cm, then dropped at 7.30 s"
+
+
+def test_last_error_line_of_a_node_log(tmp_path):
+    from iht_bringup.sim_graph import last_error_line
+    log = tmp_path / "n.log"
+    log.write_text("# /x/sim_node --ros-args -p error:=1\n[INFO] [1.0] [sim_node]: starting\n"
+                   "[error] bad parameter for sim_node (SimNodeConfig): tilt_deg must be in [-45, 45] degrees, got 95.0\n"
+                   "[INFO] [2.0] [sim_node]: bye\n")
+    assert last_error_line(log).startswith("[error] bad parameter for sim_node")
+    log.write_text("# cmd\nTraceback (most recent call last):\n  File \"x.py\", line 1\nRuntimeError: boom\n")
+    assert last_error_line(log) == "RuntimeError: boom"
+    log.write_text("# cmd\nlast words\n")
+    assert last_error_line(log) == "last words"
+
+
+def test_a_node_that_dies_stops_the_graph_with_its_reason(ckpt, tmp_path):
+    # a parameter the supervisor does not check: policy_node refuses it once it has read the checkpoint
     r = subprocess.run([sys.executable, "-m", "iht_bringup.sim_graph", "--out", str(tmp_path / "o"),
-                        "--checkpoint", str(tmp_path / "missing.pt"), "--duration", "30"],
+                        "--checkpoint", str(ckpt), "--duration", "30", "--param", "policy_node.rate_hz:=50.0"],
                        capture_output=True, text=True, timeout=120)
     text = r.stdout + r.stderr
     assert r.returncode == 1, text
-    assert "policy_node exited with code 2" in text and "policy checkpoint not found" in text, text
+    # the console names the node, its exit code and its last error line, not just exit codes
+    assert re.search(r"ERROR: policy_node exited with code 2 while the graph was running: \[error\] checkpoint .* "
+                     r"was trained at 20.0 Hz but rate_hz is 50.0 Hz", text), text
     assert "sim_node=0" in text, text   # the survivors were stopped cleanly
+    s = json.loads((tmp_path / "o" / "summary.json").read_text(), parse_constant=_no_constant)
+    assert len(s["errors"]) == 1 and "rate_hz is 50.0 Hz" in s["errors"][0], s["errors"]
 
 
 HANGING_NODE = '''
@@ -249,7 +320,7 @@ def test_a_bag_that_does_not_hold_its_counts_is_an_error_not_a_note(tmp_path):
         (out / "logs" / "recorder_node.log").write_text(
             f"[recorder_node] bag closed: {out / 'bag'} ({closing_total or total + extra_in_metadata} messages: {{}})\n")
         lines: list[str] = []
-        metrics, errors = evaluate(out, args, lines.append)
+        metrics, errors, _ = evaluate(out, args, lines.append)
         return metrics, errors, lines, total
 
     metrics, errors, lines, _ = run_dir("good")

@@ -47,9 +47,15 @@ class GraphMonitor:
 
     keep_joints: store /allegro/joint_states content (about 0.1 MB/s; the supervisor does not).
     keep_tactile: also store every sign array (/reskin/tactile, /sim/reskin/model_tactile) and raw
-    field (/reskin/raw, bx by bz) as (stamp, (16, 3))."""
+    field (/reskin/raw, bx by bz) as (stamp, (16, 3)).
+    topics: subscribe to these only (default: every topic of TOPICS). A listener on a busy
+    machine keeps up best with the fewest topics: the supervisor takes the object poses and the
+    policy's commands and actions, not the 300 Hz joint states and /clock.
+    depth: subscription queue depth per topic (messages it may fall behind by before the oldest
+    are dropped)."""
 
-    def __init__(self, name: str = "graph_monitor", keep_tactile: bool = False, keep_joints: bool = True) -> None:
+    def __init__(self, name: str = "graph_monitor", keep_tactile: bool = False, keep_joints: bool = True,
+                 topics=None, depth: int = 500) -> None:
         self._own_context = not rclpy.ok()
         if self._own_context:
             # No rclpy signal handlers: the supervisor's Ctrl-C must reach Python as
@@ -67,12 +73,19 @@ class GraphMonitor:
         if keep_tactile:
             self._keep |= {C.TOPIC_RESKIN_RAW, *SIGN_TOPICS}
         self.diagnostics: dict[str, dict[str, str]] = {}
-        for topic, (mtype, qos) in TOPICS.items():
+        unknown = sorted(set(topics or ()) - set(TOPICS))
+        if unknown:
+            raise ValueError(f"GraphMonitor: unknown topics {unknown}; known: {sorted(TOPICS)}")
+        self.topics = tuple(TOPICS) if topics is None else tuple(topics)
+        self._subs = {}
+        for topic in self.topics:
+            mtype, qos = TOPICS[topic]
             # Deep queues: a listener on a busy machine falls behind in bursts; counting rates
             # must not turn that into drops (same reliability as the contract, so QoS-compatible).
-            deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=qos.reliability,
+            deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=qos.reliability,
                               durability=qos.durability)
-            self.node.create_subscription(mtype, topic, lambda m, t=topic: self._on(t, m), deep, raw=True)
+            self._subs[topic] = self.node.create_subscription(mtype, topic, lambda m, t=topic: self._on(t, m), deep,
+                                                              raw=True)
         self._exec = SingleThreadedExecutor()
         self._exec.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -155,6 +168,16 @@ class GraphMonitor:
             ts = np.asarray((self.stamps if clock == "stamp" else self.recv).get(topic, ()), dtype=np.float64)
         n = np.count_nonzero((ts >= t_from) & (ts < t_to))
         return n / max(t_to - t_from, 1e-9)
+
+    def publisher_count(self, topic: str) -> int:
+        """Publishers this listener's subscription to topic is matched with (0: not yet discovered)."""
+        return self._subs[topic].get_publisher_count()
+
+    def first_stamp(self, topic: str) -> float:
+        """Earliest stamp received on topic (s; arrival order is not stamp order), +inf before the first."""
+        with self.lock:
+            st = self.stamps.get(topic)
+            return min(st) if st else float("inf")
 
     def last_stamp(self, topic: str) -> float:
         """Stamp of the newest message received on topic (s), -inf before the first."""

@@ -4,23 +4,41 @@
               [--checkpoint PATH] [--overlay PATH] [--record] [--viewer] [--out runs/sim_graph/<stamp>]
               [--param node.name:=value ...]
 
-Starts sim_node, binarizer_node (raw mode), policy_node, and recorder_node / viewer_node when
-asked for, from their installed executables with their parameter files (graph.sim_graph). A
-process that exits while the graph runs stops the graph with its exit code and last log lines.
-The run ends after `--episode-s` seconds of policy time (sim time from the policy's first
-action; the paper's episode is 400 steps = 20 s) or `--duration` wall seconds. Then every process
-gets SIGINT, SIGTERM after `--stop-timeout`, SIGKILL after that. Prints the object's
-displacement along the translation axis (world +y); with --record, the bag's metrics and plots
-(tactile_iht.eval). Exit code 0 = the graph ran and stopped cleanly and, with --record, the bag
-holds what the recorder wrote: a bag whose metadata.yaml, MCAP summary, indexes, records and the
-recorder's closing line disagree on the message counts (tactile_iht.io.verify_bag) is an ERROR
-line and exit code 1.
+Options are checked before anything starts (a non-positive duration, a tilt outside the scene's
+range, an unknown object, a missing checkpoint or overlay, an output folder that already holds a
+bag: one line naming the option, exit code 2). Then sim_node, binarizer_node (raw mode),
+policy_node, recorder_node and viewer_node (when asked for) start from their installed
+executables with their parameter files (graph.sim_graph). sim_node holds its time at 0
+(start_on_request) until every listener hears both sim_node and policy_node (the supervisor's own
+subscriptions are matched with their publishers, the recorder logs "recording <topic>", the
+viewer "viewing the graph"); then the supervisor calls sim_node's ~/start. The policy cannot act
+before the simulation publishes its inputs, so everything that measures the episode hears its
+first samples and the policy's first action. A process that exits while the graph runs stops the
+graph with its exit code and its last error line.
+
+The episode starts at the policy's first action: the stamp of the first /policy/action message
+(the supervisor checks that it heard the policy's ramp commands before it, and, with --record,
+that the bag's first /policy/action has the same stamp). It ends after `--episode-s` seconds of
+policy time (the paper's episode is 400 steps = 20 s) or `--duration` wall seconds. Then every
+process gets SIGINT, SIGTERM after `--stop-timeout`, SIGKILL after that. Prints the object's
+displacement along the translation axis (world +y) and the paper's metrics over the episode's
+poses, with --record the bag's metrics over the same window and plots (tactile_iht.eval), and a
+last line that says what happened ("moved X cm, then dropped at t s" / "moved X cm, held to the
+end"). summary.json is strict JSON (NaN and infinities are null).
+
+Exit code 0 = the graph ran and stopped cleanly, the episode's start and poses are complete and,
+with --record, the bag holds what the recorder wrote: a bag whose metadata.yaml, MCAP summary,
+indexes, records and the recorder's closing line disagree on the message counts
+(tactile_iht.io.verify_bag) is an ERROR line and exit code 1, as is a start or a pose stream the
+supervisor cannot vouch for.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -31,9 +49,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .graph import NodeProc, sim_graph
+from .graph import NodeProc, sim_graph, utc_stamp
 
 STARTUP_TIMEOUT_S = 90.0
+MAX_POSE_GAP_S = 0.05   # one control step: a longer gap in the poses means they were lost, not late
 
 
 @dataclass
@@ -50,6 +69,23 @@ def log_tail(path: Path, lines: int = 15) -> str:
         return "(no log)"
 
 
+_ERROR_LINE = re.compile(r"\[(error|fatal)\]|\b(ERROR|FATAL)\b|^\s*\w[\w.]*(Error|Exception)\b|\berror:", re.I)
+
+
+def last_error_line(path: Path) -> str:
+    """The last line of a node's log that reports an error (rclpy's [ERROR], run_node's [error],
+    a traceback's exception line), else its last line; the log's first line (the command) is
+    never the answer."""
+    try:
+        lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines()[1:] if ln.strip()]
+    except OSError:
+        return f"(no log at {path})"
+    for ln in reversed(lines):
+        if _ERROR_LINE.search(ln):
+            return ln
+    return lines[-1] if lines else "(the log is empty)"
+
+
 class GraphCrashed(RuntimeError):
     pass
 
@@ -64,13 +100,20 @@ class Supervisor:
         self.env["PYTHONUNBUFFERED"] = "1"
         self.running: list[Running] = []
 
-    def start(self) -> None:
+    def log_path(self, name: str) -> Path:
+        return self.log_dir / f"{name}.log"
+
+    def start(self, procs: list[NodeProc] | None = None) -> None:
+        """Start `procs` (default: every process not started yet)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        for p in self.procs:
+        started = {r.proc.name for r in self.running}
+        for p in (self.procs if procs is None else procs):
+            if p.name in started:
+                continue
             if not p.is_installed():
                 raise FileNotFoundError(f"{p.package}/{p.executable} is not installed ({p.executable_path()}); "
                                         "run `source scripts/bootstrap.sh` (colcon build) first")
-            log = self.log_dir / f"{p.name}.log"
+            log = self.log_path(p.name)
             f = open(log, "w")
             cmd = p.command()
             f.write("# " + " ".join(cmd) + "\n")
@@ -83,18 +126,21 @@ class Supervisor:
             self.echo(f"[sim_graph] started {p.name} (pid {popen.pid}), log {log}")
 
     def check(self) -> None:
-        """Raise GraphCrashed naming the first process that has exited."""
+        """Raise GraphCrashed naming the first process that has exited, with its last error line."""
         for r in self.running:
             rc = r.popen.poll()
             if rc is not None:
-                raise GraphCrashed(f"{r.proc.name} exited with code {rc} while the graph was running; "
-                                   f"last lines of {r.log_path}:\n{log_tail(r.log_path)}")
+                raise GraphCrashed(f"{r.proc.name} exited with code {rc} while the graph was running: "
+                                   f"{last_error_line(r.log_path)} (log {r.log_path})")
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
-        """SIGINT every live process (reverse start order), then SIGTERM, then SIGKILL. Returns
-        name -> exit code (negative = killed by that signal)."""
+        """SIGINT every live process (reverse order of the graph's list, whatever order they were
+        started in), then SIGTERM, then SIGKILL. Returns name -> exit code (negative = killed by
+        that signal), in the graph's order."""
+        order = {p.name: i for i, p in enumerate(self.procs)}
+        ranked = sorted(self.running, key=lambda r: order.get(r.proc.name, len(order)))
         for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            live = [r for r in reversed(self.running) if r.popen.poll() is None]
+            live = [r for r in reversed(ranked) if r.popen.poll() is None]
             if not live:
                 break
             if sig != signal.SIGINT:
@@ -119,7 +165,7 @@ class Supervisor:
                     r.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        return {r.proc.name: r.popen.poll() for r in self.running}
+        return {r.proc.name: r.popen.poll() for r in ranked}
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, str]]:
@@ -134,27 +180,87 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, str]]:
     return out
 
 
+# ------------------------------------------------------------------------------------- options
+def _number(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return v
+
+
+def _positive(unit: str):
+    def parse(text: str) -> float:
+        v = _number(text)
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0 {unit}, got {text}")
+        return v
+    return parse
+
+
+def _tilt(text: str) -> float:
+    from tactile_iht.sim.scene import MAX_TILT_DEG   # the scene's range, one definition
+    v = _number(text)
+    if not -MAX_TILT_DEG <= v <= MAX_TILT_DEG:
+        raise argparse.ArgumentTypeError(f"must be in [-{MAX_TILT_DEG:g}, {MAX_TILT_DEG:g}] degrees "
+                                         f"(the scene's hand tilt), got {text}")
+    return v
+
+
+def _real_time_factor(text: str) -> float:
+    v = _number(text)
+    if not 0.0 <= v <= 100.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 100] sim s per wall s (0 = as fast as possible), got {text}")
+    return v
+
+
+def _object(text: str) -> str:
+    from tactile_iht.sim.objects import get_object
+    try:
+        get_object(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sim_graph", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episode-s", type=float, default=20.0, help="policy seconds (sim time) to run; default 20 (400 steps)")
-    ap.add_argument("--duration", type=float, default=None, help="wall seconds to run instead of one episode")
-    ap.add_argument("--object", default="cylinder", help="sim object (cylinder, cylinder_train, hammer, screwdriver, bottle)")
-    ap.add_argument("--tilt", type=float, default=0.0, help="hand tilt, degrees (+ = translation uphill)")
+    ap.add_argument("--episode-s", type=_positive("s"), default=20.0,
+                    help="policy seconds (sim time from the policy's first action) to run; > 0, default 20 (400 steps)")
+    ap.add_argument("--duration", type=_positive("s"), default=None, help="wall seconds to run instead of one episode (> 0)")
+    ap.add_argument("--object", type=_object, default="cylinder",
+                    help="sim object (cylinder, cylinder_train, hammer, screwdriver, bottle)")
+    ap.add_argument("--tilt", type=_tilt, default=0.0, help="hand tilt, degrees in [-45, 45] (+ = translation uphill)")
     ap.add_argument("--mode", choices=("tactile", "raw"), default="tactile", help="raw also runs binarizer_node")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=_seed, default=0)
     ap.add_argument("--checkpoint", default="", help="policy checkpoint; default: the packaged s3_axis.pt")
     ap.add_argument("--overlay", default="",
                     help="mismatch overlay YAML for sim_node (python -m tactile_iht.mismatch -> overlay.yaml)")
-    ap.add_argument("--real-time-factor", type=float, default=1.0, help="sim s per wall s")
+    ap.add_argument("--real-time-factor", type=_real_time_factor, default=1.0, help="sim s per wall s, in [0, 100]")
     ap.add_argument("--fast", action="store_true",
                     help="as fast as possible in lockstep with the policy (real_time_factor 0, sim_node and policy_node lockstep)")
     ap.add_argument("--record", action="store_true", help="run recorder_node (bag in <out>/bag) and evaluate it")
     ap.add_argument("--viewer", action="store_true", help="run viewer_node (rerun recording in <out>/viewer.rrd)")
-    ap.add_argument("--out", default=None, help="output folder (logs, summary.json, bag, plots); default runs/sim_graph/<UTC time>")
+    ap.add_argument("--out", default=None,
+                    help="output folder (logs, summary.json, bag, plots); default runs/sim_graph/<UTC time>, new for each run. "
+                         "A folder that already holds a bag is refused")
     ap.add_argument("--param", action="append", default=[], metavar="NODE.NAME:=VALUE", help="extra parameter for one node")
-    ap.add_argument("--stop-timeout", type=float, default=10.0, help="seconds from SIGINT to SIGTERM")
-    ap.add_argument("--startup-timeout", type=float, default=STARTUP_TIMEOUT_S, help="wall seconds for the policy to start acting")
+    ap.add_argument("--stop-timeout", type=_positive("s"), default=10.0, help="seconds from SIGINT to SIGTERM")
+    ap.add_argument("--startup-timeout", type=_positive("s"), default=STARTUP_TIMEOUT_S,
+                    help="wall seconds for the listeners to receive the simulation, and again for the policy to start acting")
     return ap
 
 
@@ -164,7 +270,7 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
     bad = sorted(set(extra) - known)
     if bad:
         raise ValueError(f"--param names unknown node(s) {bad}; nodes of the sim graph: {sorted(known)}")
-    sim = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed),
+    sim = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed), "start_on_request": True,
            "real_time_factor": 0.0 if a.fast else float(a.real_time_factor), **({"lockstep": True} if a.fast else {}),
            **({"overlay": str(Path(a.overlay).resolve())} if a.overlay else {}),
            **extra.get("sim_node", {})}
@@ -177,53 +283,168 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
                      viewer_params=viewer, binarizer=extra.get("binarizer_node"))
 
 
-def run(a: argparse.Namespace, echo=print) -> int:
-    from .graph_monitor import GraphMonitor
-    from tactile_iht import constants as C
-    from tactile_iht.sim.objects import get_object
-    get_object(a.object)  # unknown objects fail here, before anything starts
+def check_options(a: argparse.Namespace) -> None:
+    """What argparse cannot check alone, before anything starts: ValueError / FileNotFoundError
+    with one line naming the option."""
     if a.overlay:
         from tactile_iht.mismatch.overlay import load_overlay
-        load_overlay(a.overlay)  # so does a missing or malformed overlay
+        load_overlay(a.overlay)  # a missing or malformed overlay fails here
+    if a.checkpoint and not Path(a.checkpoint).is_file():
+        raise FileNotFoundError(f"--checkpoint {a.checkpoint}: no such file")
     if not a.checkpoint:
         from translation_policy.ramp import default_checkpoint_path
         if not default_checkpoint_path().is_file():
             raise FileNotFoundError(f"the packaged policy {default_checkpoint_path()} is not there yet; "
                                     "pass --checkpoint PATH (tactile_iht.policy.make_test_checkpoint makes a test one)")
-    out = Path(a.out) if a.out else Path("runs") / "sim_graph" / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    out.mkdir(parents=True, exist_ok=True)
+    make_graph(a, Path(a.out or "."))   # --param syntax and node names
+    if a.out:
+        bag = Path(a.out) / "bag"
+        if a.record and bag.exists():
+            raise ValueError(f"--out {a.out}: the bag folder {bag} already exists (a bag is never overwritten); "
+                             "give another --out, or none for a new runs/sim_graph/<UTC time>")
+
+
+def new_run_dir(root: Path = Path("runs") / "sim_graph") -> Path:
+    """runs/sim_graph/<UTC time>, made here; a second run in the same second gets <UTC time>-2, ..."""
+    stamp = utc_stamp()
+    root.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 1000):
+        path = root / (stamp if k == 1 else f"{stamp}-{k}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free run folder for {root / stamp}")
+
+
+def strict_json(value):
+    """A copy of value that json.dumps(..., allow_nan=False) accepts: NaN and infinities become
+    None (null), numpy scalars and arrays plain numbers and lists, paths strings."""
+    if isinstance(value, dict):
+        return {str(k): strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return strict_json(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+def write_json(path: Path, value) -> None:
+    path.write_text(json.dumps(strict_json(value), indent=2, allow_nan=False))
+
+
+# ----------------------------------------------------------------------------------------- run
+def wait_for_listeners(sup: Supervisor, monitor, a: argparse.Namespace, timeout_s: float) -> None:
+    """Block until everything that measures the episode hears both sim_node and policy_node,
+    while sim_node holds its time at 0 (start_on_request: no samples yet, so the policy cannot
+    act): the supervisor's own /object/pose, /allegro/joint_cmd and /policy/action subscriptions
+    are matched with their publishers, recorder_node has found them ("recording <topic> [...]")
+    and viewer_node is set up ("viewing the graph"). Discovery alone decides when; on this
+    machine a node started a moment ago was sometimes heard seconds later. Raises GraphCrashed
+    if a process exits or the time runs out."""
+    from tactile_iht import constants as C
+
+    def in_log(name: str, text: str):
+        return lambda: text in (sup.log_path(name).read_text(errors="replace") if sup.log_path(name).exists() else "")
+
+    needs = {f"the supervisor's {t}": (lambda t=t: monitor.publisher_count(t) > 0)
+             for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION)}
+    if a.record:
+        for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_STATES, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION):
+            needs[f"recorder_node's {t}"] = in_log("recorder_node", f"recording {t} [")
+    if a.viewer:
+        needs["viewer_node's set-up"] = in_log("viewer_node", "viewing the graph")
+    t_end = time.monotonic() + timeout_s
+    while True:
+        sup.check()
+        waiting = [what for what, ok in needs.items() if not ok()]
+        if not waiting:
+            return
+        if time.monotonic() > t_end:
+            raise GraphCrashed(f"the listeners did not hear sim_node and policy_node within {timeout_s:g} s "
+                               f"(still waiting for {', '.join(waiting)}); see the logs in {sup.log_dir}")
+        time.sleep(0.05)
+
+
+def start_simulation(sup: Supervisor, monitor, timeout_s: float) -> None:
+    """Call sim_node's ~/start (std_srvs/Trigger): its time starts from 0."""
+    from std_srvs.srv import Trigger
+    client = monitor.node.create_client(Trigger, "/sim_node/start")
+    try:
+        t_end = time.monotonic() + timeout_s
+        while not client.service_is_ready():
+            sup.check()
+            if time.monotonic() > t_end:
+                raise GraphCrashed(f"sim_node's ~/start service did not appear within {timeout_s:g} s")
+            time.sleep(0.05)
+        future = client.call_async(Trigger.Request())   # answered through the monitor's executor thread
+        while not future.done():
+            sup.check()
+            if time.monotonic() > t_end:
+                raise GraphCrashed(f"sim_node did not answer ~/start within {timeout_s:g} s")
+            time.sleep(0.02)
+        if not future.result().success:
+            raise GraphCrashed(f"sim_node refused ~/start: {future.result().message}")
+    finally:
+        monitor.node.destroy_client(client)
+
+
+def run(a: argparse.Namespace, echo=print) -> int:
+    from .graph_monitor import GraphMonitor
+    from tactile_iht import constants as C
+    check_options(a)
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        out = new_run_dir()
     procs = make_graph(a, out)
-    monitor = GraphMonitor("sim_graph_supervisor", keep_joints=False).start()
+    monitor = GraphMonitor("sim_graph_supervisor", keep_joints=False, depth=5000,
+                           topics=(C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION)).start()
     sup = Supervisor(procs, out / "logs", echo=echo)
-    code, reason, t_run0 = 0, "", None
-    t_wall0 = time.monotonic()
+    code, reason, t_start = 0, "", None
+    errors: list[str] = []
     interrupted = False
     try:
+        t_up = time.monotonic()
         sup.start()
+        wait_for_listeners(sup, monitor, a, a.startup_timeout)
+        start_simulation(sup, monitor, a.startup_timeout)
+        echo(f"[sim_graph] every listener hears sim_node and policy_node: simulation started "
+             f"({time.monotonic() - t_up:.1f} s after the processes)")
+        t_wall0 = t_policy0 = time.monotonic()
         while True:
             time.sleep(0.05)
             sup.check()
             now = time.monotonic()
-            if t_run0 is None and monitor.count(C.TOPIC_POLICY_ACTION) and monitor.count(C.TOPIC_OBJECT_POSE):
-                # The episode starts at the first action the supervisor can also see poses for:
-                # its pose subscription may be matched later than the policy's (DDS discovery),
-                # and in --fast mode that can be seconds of sim time.
-                with monitor.lock:
-                    t_run0 = max(monitor.stamps[C.TOPIC_POLICY_ACTION][0], monitor.stamps[C.TOPIC_OBJECT_POSE][0])
-                echo(f"[sim_graph] policy acting from sim time {t_run0:.2f} s")
+            if t_start is None and monitor.count(C.TOPIC_POLICY_ACTION):
+                # The episode starts at the policy's first action: the stamp of its first
+                # /policy/action (best-effort delivery keeps a writer's order).
+                t_start = monitor.first_stamp(C.TOPIC_POLICY_ACTION)
+                echo(f"[sim_graph] policy acting from sim time {t_start:.2f} s (its first {C.TOPIC_POLICY_ACTION})")
             if a.duration is not None:
                 if now - t_wall0 >= a.duration:
                     reason = f"duration {a.duration:g} s reached"
                     break
-            elif t_run0 is not None and monitor.last_stamp(C.TOPIC_OBJECT_POSE) >= t_run0 + a.episode_s:
+            elif t_start is not None and monitor.last_stamp(C.TOPIC_OBJECT_POSE) >= t_start + a.episode_s:
                 # (pose stamps, not /clock: the displacement is measured on the poses received)
                 reason = f"episode of {a.episode_s:g} s of policy time done"
                 break
-            if t_run0 is None and now - t_wall0 > a.startup_timeout:
-                raise GraphCrashed(f"the policy did not start acting within {a.startup_timeout:g} s; "
-                                   f"policy_node log:\n{log_tail(out / 'logs' / 'policy_node.log')}")
+            if t_start is None and now - t_policy0 > a.startup_timeout:
+                raise GraphCrashed(f"the policy did not start acting within {a.startup_timeout:g} s of the simulation's start; "
+                                   f"policy_node's last line: {last_error_line(sup.log_path('policy_node'))}")
     except GraphCrashed as e:
         echo(f"[sim_graph] ERROR: {e}\n[sim_graph] stopping the graph")
+        errors.append(str(e))
         code = 1
     except KeyboardInterrupt:
         echo("[sim_graph] interrupted: stopping the graph")
@@ -237,41 +458,96 @@ def run(a: argparse.Namespace, echo=print) -> int:
     if unclean and code == 0:
         echo(f"[sim_graph] ERROR: not every process stopped cleanly: {unclean}")
         code = 1
-    summary = summarize(monitor, t_run0, C.TOPIC_OBJECT_POSE)
+    for n, c in unclean.items():
+        if any(e.startswith(f"{n} exited with code") for e in errors):
+            continue   # named when it stopped the graph
+        line = f"{n} exited with code {c}: {last_error_line(sup.log_path(n))}"
+        errors.append(line)
+        echo(f"[sim_graph] ERROR: {line}")
+    t_start = monitor.first_stamp(C.TOPIC_POLICY_ACTION) if monitor.count(C.TOPIC_POLICY_ACTION) else None
+    t_end = t_start + a.episode_s if t_start is not None and a.duration is None and reason else None
+    summary: dict = {"policy_first_action_s": t_start, "episode_end_s": t_end}
+    if t_start is not None:
+        heard = monitor.first_stamp(C.TOPIC_JOINT_CMD)
+        if not heard < t_start:
+            # Without the policy's commands from before its first action, the first action
+            # heard may not be the policy's first (a subscription matched late).
+            errors.append(f"the supervisor heard policy_node's commands only from {heard:.3f} s, not before the first "
+                          f"action it received ({t_start:.3f} s): it cannot tell that this was the policy's first action")
+            echo(f"[sim_graph] ERROR: {errors[-1]}")
+        summary.update(summarize(monitor.pose_array(), t_start, t_end))
+        if summary.get("pose_error"):
+            errors.append(summary["pose_error"])
+            echo(f"[sim_graph] ERROR: {summary['pose_error']}")
     summary.update(exit_codes=codes, reason=reason, object=a.object, tilt_deg=a.tilt, mode=a.mode, out=str(out))
-    if summary.get("displacement_m") is not None:
+    pm = summary.get("policy_metrics")
+    if pm:
         echo(f"[sim_graph] object displacement along the translation axis (world +y): "
              f"{summary['displacement_m'] * 1e3:+.1f} mm (max {summary['max_displacement_m'] * 1e3:+.1f} mm) "
              f"over {summary['policy_time_s']:.1f} s of policy time")
-        pm = summary.get("policy_metrics")
-        if pm:
-            echo(f"[sim_graph] metrics from the policy's first action (paper): success {pm['success']}, "
-                 f"max distance {pm['max_distance_m'] * 100:.2f} cm, average velocity {pm['avg_velocity_m_s'] * 100:.3f} cm/s"
-                 f"{', dropped' if pm['dropped'] else ''}")
-    else:
+        echo(f"[sim_graph] metrics from the policy's first action (paper): success {pm['success']}, "
+             f"max distance {pm['max_distance_m'] * 100:.2f} cm, average velocity {pm['avg_velocity_m_s'] * 100:.3f} cm/s")
+    elif t_start is None:
         echo("[sim_graph] no object displacement: the policy never acted")
-    if a.record and not interrupted:
-        summary["metrics"], summary["bag_errors"] = evaluate(out, a, echo)
-        if summary["bag_errors"] and code == 0:
-            code = 1
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    bag_metrics = None
+    if a.record and not interrupted and t_start is None:
+        # nothing to evaluate, but a bag that was written must still hold what it says
+        bag_errors = check_bag(out / "bag", out / "logs" / "recorder_node.log") if (out / "bag").exists() else []
+        for e in bag_errors:
+            echo(f"[sim_graph] ERROR: bag {out / 'bag'}: {e}")
+        summary.update(metrics=None, bag_errors=bag_errors, bag_first_action_s=None)
+        errors += bag_errors
+    elif a.record and not interrupted:
+        bag_metrics, bag_errors, bag_start = evaluate(out, a, echo, t_start, t_end)
+        summary.update(metrics=bag_metrics, bag_errors=bag_errors, bag_first_action_s=bag_start)
+        errors += bag_errors
+    if errors and code == 0:
+        code = 1
+    summary["errors"] = errors
+    result = pm or bag_metrics
+    summary["result"] = result_line(result, summary.get("policy_time_s")) if result else None
+    write_json(out / "summary.json", summary)
     echo(f"[sim_graph] wrote {out / 'summary.json'}")
+    if summary["result"]:
+        echo(f"[sim_graph] result: {summary['result']}" + (" (with errors above)" if errors else ""))
     return code
 
 
-def summarize(monitor, t_run0: float | None, pose_topic: str) -> dict:
-    poses = monitor.pose_array()
-    if t_run0 is None or len(poses) == 0:
-        return {"displacement_m": None}
-    run = poses[poses[:, 0] >= t_run0]
-    if len(run) == 0:
-        return {"displacement_m": None}
+def result_line(m: dict, policy_time_s: float | None = None) -> str:
+    """What happened, in words: "moved X cm, then dropped at t s" or "moved X cm, held to the end"."""
+    moved = f"moved {m['max_distance_m'] * 100:.2f} cm"
+    if m.get("dropped"):
+        return f"{moved}, then dropped at {m['drop_time_s']:.2f} s"
+    span = policy_time_s if policy_time_s is not None else m.get("duration_s")
+    return f"{moved}, held to the end" + (f" ({span:.1f} s of policy time)" if span is not None and math.isfinite(span) else "")
+
+
+def summarize(poses: np.ndarray, t_start: float, t_end: float | None) -> dict:
+    """Displacement and the paper's metrics over the poses stamped in [t_start, t_end] (t_end
+    None = to the last pose). The poses must cover the window: none missing at its start, inside
+    it or (with t_end) at its end for more than MAX_POSE_GAP_S, else 'pose_error' says where and
+    there are no metrics (a late or broken pose stream would give a wrong start or a false drop)."""
+    if len(poses) == 0:
+        return {"displacement_m": None, "pose_error": "the supervisor received no object pose"}
     # Arrival order is not stamp order (best-effort delivery, a sim that re-sends its latest
     # samples while it waits in lockstep): everything below is in stamp order.
-    run = run[np.argsort(run[:, 0], kind="stable")]
+    poses = poses[np.argsort(poses[:, 0], kind="stable")]
+    hi = np.inf if t_end is None else t_end + 1e-9
+    run = poses[(poses[:, 0] >= t_start - 1e-9) & (poses[:, 0] <= hi)]
+    if len(run) == 0:
+        return {"displacement_m": None, "pose_error": f"the supervisor received no object pose from the policy's first "
+                                                      f"action at {t_start:.3f} s on"}
+    edges = np.concatenate([[t_start], run[:, 0], [] if t_end is None else [t_end]])
+    gaps = np.diff(edges)
+    if gaps.max() > MAX_POSE_GAP_S:
+        k = int(np.argmax(gaps))
+        return {"displacement_m": None,
+                "pose_error": f"the supervisor's object poses have a gap of {gaps[k]:.3f} s from {edges[k]:.3f} to "
+                              f"{edges[k + 1]:.3f} s inside the episode [{t_start:.3f}, "
+                              f"{run[-1, 0] if t_end is None else t_end:.3f}] s: no metrics from them"}
     dy = run[:, 2] - run[0, 2]  # world +y is the translation axis (constants: world frame)
     out = {"displacement_m": float(dy[-1]), "max_displacement_m": float(dy.max()),
-           "policy_time_s": float(run[-1, 0] - run[0, 0]), "start_pos": run[0, 1:].tolist(), "end_pos": run[-1, 1:].tolist()}
+           "policy_time_s": float(run[-1, 0] - t_start), "start_pos": run[0, 1:].tolist(), "end_pos": run[-1, 1:].tolist()}
     from tactile_iht.eval.metrics import translation_metrics   # the evaluation's one implementation
     out["policy_metrics"] = translation_metrics(run[:, 0], run[:, 1:4]).as_dict()
     return out
@@ -279,7 +555,6 @@ def summarize(monitor, t_run0: float | None, pose_topic: str) -> dict:
 
 def recorder_closing_count(log_path: Path) -> int | None:
     """The message total of recorder_node's closing line ("bag closed: <path> (N messages: ...)"), or None."""
-    import re
     try:
         m = re.findall(r"\[recorder_node\] bag closed: .* \((\d+) messages: ", log_path.read_text(errors="replace"))
     except OSError:
@@ -305,37 +580,62 @@ def check_bag(bag: Path, recorder_log: Path | None = None) -> list[str]:
     return errors
 
 
-def evaluate(out: Path, a: argparse.Namespace, echo=print) -> tuple[dict | None, list[str]]:
-    """The bag's consistency check, metrics and plots (tactile_iht.eval). Returns (metrics,
-    errors); a bag that does not hold what the recorder counted is an error, never a note."""
+def evaluate(out: Path, a: argparse.Namespace, echo=print, t_start: float | None = None,
+             t_end: float | None = None) -> tuple[dict | None, list[str], float | None]:
+    """The bag's consistency check, its start, metrics and plots (tactile_iht.eval). Returns
+    (metrics, errors, the bag's first /policy/action stamp). A bag that does not hold what the
+    recorder counted is an error, never a note; so is a bag whose first /policy/action is not the
+    supervisor's t_start, or that did not hear the policy before it (then it may lack the start).
+    The metrics are over [t_start, t_end] (the episode) when t_start is given."""
+    from tactile_iht import constants as C
     bag = out / "bag"
     if not bag.exists():
         echo(f"[sim_graph] ERROR: no bag at {bag}: recorder_node wrote nothing")
-        return None, [f"no bag at {bag}"]
+        return None, [f"no bag at {bag}"], None
     errors = check_bag(bag, out / "logs" / "recorder_node.log")
     if errors:
         echo(f"[sim_graph] ERROR: bag {bag} does not hold what recorder_node wrote: {'; '.join(errors)}")
     from tactile_iht.eval.bags import evaluate_bag
     from tactile_iht.io import BagError
     try:
-        ev = evaluate_bag(bag, object_name=a.object, tilt_deg=a.tilt, plots_dir=out / "plots")
+        ev = evaluate_bag(bag, object_name=a.object, tilt_deg=a.tilt, plots_dir=out / "plots", start_s=t_start, end_s=t_end)
     except BagError as e:
         echo(f"[sim_graph] ERROR: bag {bag} cannot be evaluated: {e}")
-        return None, errors + [str(e)]
+        return None, errors + [str(e)], None
+    acts = ev.bag.series.get(C.TOPIC_POLICY_ACTION)
+    cmds = ev.bag.series.get(C.TOPIC_JOINT_CMD)
+    bag_start = float(acts.stamp.min()) if acts is not None and len(acts) else None
+    start_error = None
+    if t_start is not None:
+        if bag_start is None:
+            start_error = f"bag {bag} has no {C.TOPIC_POLICY_ACTION}: it lacks the policy's first action at {t_start:.3f} s"
+        elif abs(bag_start - t_start) > 1e-6:
+            start_error = (f"the bag's first {C.TOPIC_POLICY_ACTION} is stamped {bag_start:.3f} s, the supervisor's "
+                           f"{t_start:.3f} s: the two disagree on the policy's first action")
+        elif cmds is None or not len(cmds) or not cmds.stamp.min() < t_start:
+            start_error = (f"bag {bag} holds no {C.TOPIC_JOINT_CMD} from before the policy's first action: "
+                           "the recorder may have heard the policy late")
+    if start_error:
+        errors.append(start_error)
+        echo(f"[sim_graph] ERROR: {start_error}")
     m = ev.rollout.metrics
-    echo(f"[sim_graph] bag {bag} (from the recorder's start, ramp included); metrics (paper): success {m.success}, max distance {m.max_distance_m * 100:.2f} cm, "
+    window = ("from the policy's first action" if t_start is not None else "from the recorder's start, ramp included")
+    echo(f"[sim_graph] bag {bag} metrics {window} (paper): success {m.success}, max distance {m.max_distance_m * 100:.2f} cm, "
          f"average velocity {m.avg_velocity_m_s * 100:.3f} cm/s; plots: {', '.join(str(p) for p in ev.plots)}")
     for p in ev.problems:
         # damage and count mismatches are in the ERROR line above; the rest are notes
         if not (p.startswith("partial:") or "metadata.yaml says" in p or "metadata.yaml is missing" in p):
             echo(f"[sim_graph] bag note: {p}")
-    return m.as_dict(), errors
+    return m.as_dict(), errors, bag_start
 
 
 def main(argv: list[str] | None = None) -> int:
     from tactile_iht.signals import stop_on_sigint
     stop_on_sigint()
-    a = build_parser().parse_args(argv)
+    try:
+        a = build_parser().parse_args(argv)
+    except SystemExit as e:   # argparse: --help (0) or one error line naming the option (2)
+        return int(e.code or 0)
     try:
         return run(a)
     except (ValueError, FileNotFoundError) as e:

@@ -24,6 +24,8 @@ class BagEvaluation:
     """Displacement along the translation axis, (N,) m."""
     problems: list[str] = field(default_factory=list)
     plots: list[Path] = field(default_factory=list)
+    bag: Bag | None = None
+    """The bag as read (every decoded topic), for checks beyond the metrics."""
 
 
 def _goal_from(text: str | None) -> np.ndarray | None:
@@ -37,9 +39,12 @@ def _goal_from(text: str | None) -> np.ndarray | None:
 
 def evaluate_bag(path, *, policy: str | None = None, object_name: str | None = None, tilt_deg: float | None = None,
                  goal: Sequence[float] | str | None = None, axis=(0.0, 1.0, 0.0), time_limit_s: float = 120.0,
-                 success_threshold_m: float = 0.0, plots_dir=None, progress: bool = False) -> BagEvaluation:
+                 success_threshold_m: float = 0.0, plots_dir=None, progress: bool = False,
+                 start_s: float | None = None, end_s: float | None = None) -> BagEvaluation:
     """Metrics (and, with plots_dir, PNG plots) of one bag. Raises BagError subclasses for bags
-    without a usable /object/pose. progress: a tqdm bar while reading the bag."""
+    without a usable /object/pose. progress: a tqdm bar while reading the bag. start_s, end_s:
+    the window of pose stamps (s, the bag's clock) the metrics and the displacement are taken
+    over, e.g. an episode from the policy's first action; None = from the first / to the last pose."""
     bag: Bag = read_bag(path, require=[C.TOPIC_OBJECT_POSE], progress=progress)
     problems = list(bag.problems)
     pose = bag.pose()
@@ -53,6 +58,14 @@ def evaluate_bag(path, *, policy: str | None = None, object_name: str | None = N
         stamps = pose.recv
     order = np.argsort(stamps, kind="stable")
     t_abs, p = stamps[order], pose.position[order]
+    if start_s is not None or end_s is not None:
+        lo = -np.inf if start_s is None else float(start_s) - 1e-9
+        hi = np.inf if end_s is None else float(end_s) + 1e-9
+        keep = (t_abs >= lo) & (t_abs <= hi)
+        if not keep.any():
+            raise BagError(f"bag {path}: no {C.TOPIC_OBJECT_POSE} stamped in [{start_s}, {end_s}] s "
+                           f"(the bag's poses span {t_abs[0]:.3f} to {t_abs[-1]:.3f} s)")
+        t_abs, p = t_abs[keep], p[keep]
     labels = bag.labels
     if goal is None:
         g = _goal_from(labels.get("goal"))
@@ -68,7 +81,7 @@ def evaluate_bag(path, *, policy: str | None = None, object_name: str | None = N
                       tilt_deg=tilt, metrics=m, source=str(path))
     ax = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
     t0 = t_abs[0]
-    ev = BagEvaluation(rollout, t_abs - t0, (p - p[0]) @ ax, problems)
+    ev = BagEvaluation(rollout, t_abs - t0, (p - p[0]) @ ax, problems, bag=bag)
     if plots_dir is not None:
         ev.plots = _plots(bag, ev, Path(plots_dir), t0, time_limit_s)
     return ev
