@@ -175,7 +175,10 @@ def main(args=None) -> int:
     argv = sys.argv[1:] if args is None else list(args)
     if "--bag" in argv:
         return replay_main(argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv)
-    return run_node(ViewerNode, args)
+    # Stop requests wait for the callback in hand (run_node deferred_stop, as the recorder):
+    # rclpy's SIGINT otherwise raises KeyboardInterrupt inside a callback, which cuts a 3D frame
+    # (log_hand's ~20 transforms) in half and would corrupt any logging state kept in Python.
+    return run_node(ViewerNode, args, deferred_stop=True)
 
 
 if __name__ == "__main__":
