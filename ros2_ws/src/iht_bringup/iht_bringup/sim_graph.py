@@ -476,7 +476,12 @@ def run(a: argparse.Namespace, echo=print) -> int:
                           f"action it received ({t_start:.3f} s): it cannot tell that this was the policy's first action")
             echo(f"[sim_graph] ERROR: {errors[-1]}")
         summary.update(summarize(monitor.pose_array(), t_start, t_end))
-        if summary.get("pose_error"):
+        if summary.get("pose_error") and a.record and not interrupted:
+            # The live listener is best effort (on a loaded machine it missed 0.3-1.8 s of poses
+            # in 5 of 5 fast demos beside six training processes); the verified bag is the record,
+            # and its evaluation below checks that its poses cover the episode.
+            echo(f"[sim_graph] note: {summary['pose_error']}; the metrics come from the bag")
+        elif summary.get("pose_error"):
             errors.append(summary["pose_error"])
             echo(f"[sim_graph] ERROR: {summary['pose_error']}")
     summary.update(exit_codes=codes, reason=reason, object=a.object, tilt_deg=a.tilt, mode=a.mode, out=str(out))
