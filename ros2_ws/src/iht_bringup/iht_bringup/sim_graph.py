@@ -509,7 +509,7 @@ def run(a: argparse.Namespace, echo=print) -> int:
     if errors and code == 0:
         code = 1
     summary["errors"] = errors
-    result = pm or bag_metrics
+    result = bag_metrics or pm   # the verified bag is the record; the live listener is best effort
     summary["result"] = result_line(result, summary.get("policy_time_s")) if result else None
     write_json(out / "summary.json", summary)
     echo(f"[sim_graph] wrote {out / 'summary.json'}")
