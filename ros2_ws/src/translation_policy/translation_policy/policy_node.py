@@ -301,7 +301,9 @@ class PolicyNode(Node):
 
 def main(args=None) -> int:
     from tactile_iht.rosutil import run_node
-    return run_node(PolicyNode, args)
+    # SIGINT as a stop request, not a KeyboardInterrupt: raised inside rclpy's take_message it came
+    # out as "RuntimeError: Unable to convert call argument '0'" and exit code 1 (a fresh-clone run)
+    return run_node(PolicyNode, args, deferred_stop=True)
 
 
 if __name__ == "__main__":
