@@ -44,3 +44,27 @@ def test_node_starts_spins_and_stops_on_sigint(pkg, exe, tmp_path):
             proc.kill()
     assert proc.returncode == 0, f"{exe} exit code {proc.returncode}:\n{out}"
     assert "Traceback" not in out, out
+
+
+# A parameter of each node that expects a number.
+NUMBER_PARAMETER = {"reskin_node": "stale_timeout_s", "binarizer_node": "reset_gap_s",
+                    "allegro_node": "command_timeout_s", "policy_node": "stale_s", "sim_node": "real_time_factor",
+                    "recorder_node": "flush_interval_s", "viewer_node": "hand_hz"}
+
+
+@pytest.mark.parametrize("pkg,exe", EXECUTABLES)
+def test_node_refuses_unknown_and_wrong_typed_parameters_in_one_line(pkg, exe, tmp_path):
+    path = ros2_run_path(pkg, exe)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", HOME=str(tmp_path))
+    number = NUMBER_PARAMETER[exe]
+    cases = [(["-p", "stale_timeout:=0.2"], f"unknown parameter for {exe}: 'stale_timeout'"),
+             (["-p", f"{number}:=fast"], f"'{number}' must be a number (default ")]
+    for args, expected in cases:
+        p = subprocess.run([path, "--ros-args", *args], env=env, cwd=tmp_path, capture_output=True, text=True,
+                           timeout=60)
+        out = (p.stdout + p.stderr).strip()
+        errors = [line for line in out.splitlines() if "[error]" in line]
+        assert p.returncode == 2 and "Traceback" not in out, out
+        assert len(errors) == 1 and expected in errors[0], out
+    assert not list(tmp_path.iterdir()) or all(x.name.startswith(".") for x in tmp_path.iterdir()), \
+        f"{exe} left files behind: {list(tmp_path.iterdir())}"

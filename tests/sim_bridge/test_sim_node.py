@@ -99,7 +99,7 @@ def test_topics_rates_commands_by_name_and_reset(tmp_path, monitor):
 
 @pytest.mark.parametrize("overrides,expect", [
     ({"object": "teapot"}, "unknown object 'teapot'"),
-    ({"objekt": "cylinder"}, "unknown parameter(s) for sim_node: ['objekt']"),
+    ({"objekt": "cylinder"}, "unknown parameter for sim_node: 'objekt' (did you mean 'object'?)"),
     ({"tactile_mode": "magnetic"}, "tactile_mode must be one of"),
     ({"tilt_deg": 80.0}, "tilt_deg must be in"),
 ])

@@ -213,7 +213,7 @@ def test_wrong_joint_names_stop_the_node_naming_them(ckpt, graph):
 
 def test_missing_checkpoint_and_unknown_parameter_exit_2(tmp_path):
     for overrides, expect in (({"checkpoint": str(tmp_path / "gone.pt")}, "policy checkpoint not found"),
-                              ({"ramp_seconds": 1.0}, "unknown parameter(s) for policy_node: ['ramp_seconds']")):
+                              ({"ramp_seconds": 1.0}, "unknown parameter for policy_node: 'ramp_seconds' (did you mean 'ramp_s'?)")):
         r = subprocess.run(policy_proc(**overrides).command(), capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, r.stdout + r.stderr
         assert expect in r.stdout + r.stderr

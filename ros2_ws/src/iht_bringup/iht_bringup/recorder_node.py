@@ -78,6 +78,14 @@ class RecorderConfig:
             raise ValueError(f"queue_depth must be >= 1, got {self.queue_depth}")
         if not (0.0 < self.drain_period_s <= 0.5):
             raise ValueError(f"drain_period_s must be in (0, 0.5] s, got {self.drain_period_s}")
+        if not (0.0 < self.flush_interval_s <= 60.0):
+            raise ValueError(f"flush_interval_s must be in (0, 60] s, got {self.flush_interval_s}")
+        if not (0.0 < self.discovery_period_s <= 60.0):
+            raise ValueError(f"discovery_period_s must be in (0, 60] s, got {self.discovery_period_s}")
+        if self.chunk_size < 1024:
+            raise ValueError(f"chunk_size must be >= 1024 bytes, got {self.chunk_size}")
+        if self.compression not in ("zstd", "lz4", "none"):
+            raise ValueError(f"compression must be zstd, lz4 or none, got {self.compression!r}")
         parse_labels(self.labels)
 
 

@@ -53,8 +53,11 @@ class ViewerConfig:
         if self.tactile_topic not in (C.TOPIC_RESKIN_TACTILE, C.TOPIC_RESKIN_RAW):
             raise ValueError(f"tactile_topic must be {C.TOPIC_RESKIN_TACTILE} or {C.TOPIC_RESKIN_RAW}, "
                              f"got {self.tactile_topic!r}")
-        if self.hand_hz <= 0:
-            raise ValueError(f"hand_hz must be > 0, got {self.hand_hz}")
+        if not 0.0 < self.hand_hz <= 1000.0:
+            raise ValueError(f"hand_hz must be in (0, 1000], got {self.hand_hz}")
+        for name in ("grpc_port", "web_port"):
+            if not 1 <= getattr(self, name) <= 65535:
+                raise ValueError(f"{name} must be a TCP port 1..65535, got {getattr(self, name)}")
 
 
 VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -4,6 +4,7 @@ stamped with the input's stamp. Nothing is published until the 60-sample buffers
 """
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -31,6 +32,14 @@ class BinarizerNodeConfig:
     """Diagnostics publication period, s."""
     realtime_priority: int = 0
     """SCHED_FIFO priority (1-99) of the node; 0 = normal scheduling."""
+
+    def __post_init__(self) -> None:
+        for name, hi in (("reset_gap_s", 60.0), ("diagnostics_period_s", 60.0)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 < v <= hi):
+                raise ValueError(f"{name} must be in (0, {hi:g}] s, got {v}")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError(f"realtime_priority must be 0..99 (0 = normal scheduling), got {self.realtime_priority}")
 
 
 class BinarizerNode(Node):

@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError, check_unknown_parameters,
+from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
                                  declare_config, joint_state_msg, joint_vector, raw_cloud, seconds_from_stamp,
                                  stamp_from_seconds,
                                  tactile_cloud)
@@ -80,7 +80,6 @@ class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("sim_node")
         self.cfg = declare_config(self, SimNodeConfig)
-        check_unknown_parameters(self)
         self.world = World(_world_config(self.cfg))
         raw = self.cfg.tactile_mode == "raw"
         self.pub_js = self.create_publisher(JointState, C.TOPIC_JOINT_STATES, SENSOR_QOS)

@@ -69,10 +69,74 @@ def _to_param(value: Any) -> Any:
     return value
 
 
-def declare_config(node: Node, cls: type[T], prefix: str = "") -> T:
+def _kind(value: Any) -> str:
+    """What a parameter value is, in the words of an error message."""
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, (list, tuple)):
+        inner = {_kind(v) for v in value}
+        if len(inner) == 1:
+            return "a list of " + inner.pop().split(" ", 1)[1].split(" (")[0] + "s"
+        return "a list" if not inner else "a mixed list"
+    return type(value).__name__
+
+
+def _coerce_override(node: Node, name: str, default: Any, doc: str) -> None:
+    """Check the value given for `name` (YAML or command line) against the type of its default
+    before rclpy sees it: an integer where a number is expected is converted (``-p timeout_s:=2``),
+    anything else of the wrong type is one ValueError naming the parameter, the type it expects,
+    its default and its description (which states the unit and range)."""
+    from rclpy.parameter import Parameter
+    overrides = getattr(node, "_parameter_overrides", {})
+    given = overrides.get(name)
+    if given is None:
+        return
+    value = given.value
+    expected = _to_param(default)
+    ok = False
+    if isinstance(expected, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(expected, float):
+        if isinstance(value, int) and not isinstance(value, bool):
+            value, ok = float(value), True
+        else:
+            ok = isinstance(value, float)
+    elif isinstance(expected, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(expected, str):
+        ok = isinstance(value, str)
+    elif isinstance(expected, list):
+        items = list(value) if isinstance(value, (list, tuple)) else None
+        if items is not None and expected:
+            want = expected[0]
+            if isinstance(want, float) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+                value, ok = [float(v) for v in items], True
+            else:
+                ok = all(type(v) is type(want) for v in items)
+        elif items is not None:
+            ok = True
+    if not ok:
+        shown = repr(value) if isinstance(value, str) else str(value).lower() if isinstance(value, bool) else value
+        raise ValueError(f"bad parameter for {node.get_name()}: {name!r} must be {_kind(expected)} "
+                         f"(default {expected!r}{'; ' + doc if doc else ''}), got {shown} ({_kind(value)})")
+    if value is not given.value:
+        overrides[name] = Parameter(name, value=value)
+
+
+def declare_config(node: Node, cls: type[T], prefix: str = "", *, reject_unknown: bool = True) -> T:
     """Declare one ROS parameter per dataclass field (nested dataclasses as dotted names), read
-    them back (YAML / command line overrides applied) and return the config. Construction errors
-    (e.g. a validator raising ValueError) propagate with the parameter name in the message."""
+    them back (YAML / command line overrides applied) and return the config.
+
+    Every error is one ValueError whose message names the parameter: a value of the wrong type
+    (with the expected type, the default and the field's description), a value the dataclass's
+    validator refuses (its message states the range), and, for the top-level call with
+    ``reject_unknown``, a parameter given to the node that no field declares."""
     hints = typing.get_type_hints(cls)
     docs = _field_docs(cls)
     kwargs: dict[str, Any] = {}
@@ -83,20 +147,25 @@ def declare_config(node: Node, cls: type[T], prefix: str = "") -> T:
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
         if dataclasses.is_dataclass(ftype) or dataclasses.is_dataclass(default):
             sub_cls = ftype if dataclasses.is_dataclass(ftype) else type(default)
-            kwargs[f.name] = declare_config(node, sub_cls, prefix=f"{name}.")
+            kwargs[f.name] = declare_config(node, sub_cls, prefix=f"{name}.", reject_unknown=False)
             continue
-        desc = ParameterDescriptor(description=docs.get(f.name, ""))
+        doc = docs.get(f.name, "")
+        desc = ParameterDescriptor(description=doc)
         if default is None:
             # Optional parameters: declared as strings, "" means None.
+            _coerce_override(node, name, "", doc)
             value = node.declare_parameter(name, "", desc).value
             kwargs[f.name] = None if value in ("", None) else value
             continue
+        _coerce_override(node, name, default, doc)
         value = node.declare_parameter(name, _to_param(default), desc).value
         if isinstance(default, tuple):
             value = tuple(value)
         elif isinstance(default, float) and isinstance(value, int):
             value = float(value)
         kwargs[f.name] = value
+    if reject_unknown and not prefix:
+        check_unknown_parameters(node)
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as e:
@@ -105,14 +174,20 @@ def declare_config(node: Node, cls: type[T], prefix: str = "") -> T:
 
 def check_unknown_parameters(node: Node) -> None:
     """Raise ValueError naming every parameter given to `node` (YAML or command line) that it did
-    not declare, with the declared names, so a typo cannot silently fall back to a default.
-    Call after declaring everything (qos_overrides.* entries are ignored)."""
+    not declare, with the closest declared names, so a typo cannot silently fall back to a
+    default. declare_config calls it after declaring everything (qos_overrides.* are ignored)."""
+    import difflib
     given = set(getattr(node, "_parameter_overrides", {}))
     declared = set(node._parameters)  # noqa: SLF001 (rclpy has no public "is declared" listing)
     unknown = sorted(n for n in given - declared if not n.startswith("qos_overrides."))
     if unknown:
-        raise ValueError(f"unknown parameter(s) for {node.get_name()}: {unknown}; "
-                         f"declared: {sorted(declared)}")
+        hints = []
+        for n in unknown:
+            close = [d for d in sorted(declared) if d.endswith("." + n)] or \
+                difflib.get_close_matches(n, sorted(declared), n=2, cutoff=0.6)
+            hints.append(f"{n!r}" + (f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""))
+        raise ValueError(f"unknown parameter{'s' if len(unknown) > 1 else ''} for {node.get_name()}: "
+                         f"{', '.join(hints)}; its parameters: {', '.join(sorted(declared))}")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError, check_unknown_parameters,
+from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
                                  cloud_fields,
                                  declare_config, joint_state_msg, joint_vector, seconds_from_stamp,
                                  stamp_from_seconds)
@@ -109,7 +109,6 @@ class PolicyNode(Node):
     def __init__(self) -> None:
         super().__init__("policy_node")
         self.cfg = declare_config(self, PolicyNodeConfig)
-        check_unknown_parameters(self)
         import torch
         torch.set_num_threads(1)  # one small MLP: extra threads only fight the sim for the cores
         self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
