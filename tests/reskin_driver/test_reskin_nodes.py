@@ -102,10 +102,15 @@ def test_serial_to_tactile_graph(graph):
     assert gaps.max() > 0.4 and ts[-1] > ts[np.argmax(gaps)] + 1.0
     vals = {kv.key: kv.value for d in diags for st in d.status if "reskin_node" in st.name for kv in st.values}
     assert int(vals["reconnects"]) >= 1
+    # the unplug came at rest (field constant since the re-zero): the baseline was re-taken, and
+    # /diagnostics says so
+    assert vals["rezeroed_at_reconnect"] == "1" and vals["baseline"].startswith("re-zeroed"), vals
 
 
-@pytest.mark.parametrize("args,name", [(["-p", "num_chips:=0"], "num_chips"), (["-p", "format:=hex"], "format")])
+@pytest.mark.parametrize("args,name", [(["-p", "num_chips:=0"], "num_chips"), (["-p", "format:=hex"], "format"),
+                                       (["-p", "baudrate:=-1"], "baudrate")])
 def test_bad_parameter_exits_naming_it(args, name):
     p = subprocess.run([exe("reskin_driver", "reskin_node"), "--ros-args", *args], capture_output=True, text=True,
                        timeout=30, env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
     assert p.returncode == 2 and name in p.stdout + p.stderr, p.stdout + p.stderr
+    assert "Traceback" not in p.stdout + p.stderr

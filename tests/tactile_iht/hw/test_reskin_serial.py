@@ -49,7 +49,7 @@ def test_text_frame_order_is_xyzt():
     (CHIP_A + b"\r\n", "bytes"),
     (CHIP_A + F25 + bytes.fromhex("0000C07F") + F1 + F1 + b"\r\n", "non-finite"),        # NaN x
     (CHIP_A + F25 + bytes.fromhex("00409C46") + F1 + F1 + b"\r\n", "Bx"),                 # x = 20000 uT
-    (CHIP_A + bytes.fromhex("0000C842") + F1 + F1 + F1 + b"\r\n", "temperature"),         # t = 100 C
+    (CHIP_A + bytes.fromhex("00004843") + F1 + F1 + F1 + b"\r\n", "temperature"),         # t = 200 C
 ])
 def test_binary_validation_names_the_check(frame, why):
     with pytest.raises(FrameError, match=why):
@@ -106,7 +106,8 @@ def test_parser_flags_duplicates():
 def test_text_parser_drops_bad_lines():
     p = StreamParser(2, fmt="text")
     good = encode_text(np.ones((2, 3)), np.array([25.0, 26.0]))
-    out = p.feed(b"garbage\tline\r\n" + good + b"1.0\t2.0\r\n" + good)
+    # (a leading line end: the bytes before the first one are the start-of-stream rule's, below)
+    out = p.feed(b"\r\n" + b"garbage\tline\r\n" + good + b"1.0\t2.0\r\n" + good)
     assert len(out) == 2 and p.stats.bad_frames == 2
 
 
@@ -119,6 +120,30 @@ def test_detect_num_chips_names_the_stream():
 
 def test_limits_are_validated():
     with pytest.raises(ValueError, match="temp_min_c"):
-        FrameLimits(temp_min_c=90.0)
+        FrameLimits(temp_min_c=160.0)
     with pytest.raises(ValueError, match="num_chips"):
         StreamParser(0)
+
+
+def test_stream_opened_inside_the_first_number_is_dropped_until_the_line_end():
+    """Port opened mid-line: the tail "0.00<TAB>..." of a line whose first value is 150.00 has the
+    right number of values; it must not come out as a frame with Bx = 0, neither at the start nor
+    after a reset (reconnect). The first line end resynchronizes."""
+    line = encode_text(np.array([[150.0, -50.0, -400.0], [120.0, 30.0, -380.0]]), np.array([30.0, 31.0]))
+    assert line.startswith(b"150.00\t")
+    p = StreamParser(2, fmt="text")
+    for _ in range(2):
+        out = p.feed(line[2:] + line + line)
+        assert len(out) == 2, out
+        for smp, _ in out:
+            np.testing.assert_allclose(smp.field_t[0], np.array([150.0, -50.0, -400.0]) * 1e-6)
+        p.reset()
+    assert p.stats.bad_frames == 0 and p.stats.garbage_bytes == 2 * (len(line) - 2)
+    # split across reads: the partial line is still dropped, and only once
+    p = StreamParser(2, fmt="text")
+    assert p.feed(line[3:10]) == [] and p.feed(line[10:]) == []
+    assert len(p.feed(line)) == 1
+    # binary: a frame's tail is shorter than a frame, so it is never accepted
+    b = encode_binary(np.array([[150.0, -50.0, -400.0], [120.0, 30.0, -380.0]]), np.array([30.0, 31.0]))
+    pb = StreamParser(2)
+    assert len(pb.feed(b[2:] + b + b)) == 2

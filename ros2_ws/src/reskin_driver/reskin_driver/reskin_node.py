@@ -2,8 +2,10 @@
 
 All logic (framing, validation, baseline, staleness, reconnect) is in
 tactile_iht.hw.reskin_device; this file is parameters, topics and message conversion.
-A missing port is reported (log, /diagnostics) and retried with back-off; the node keeps running.
-Service ~/rezero (std_srvs/Trigger) takes a new baseline from the next baseline_samples frames.
+A missing port, or any other open failure, is reported (log, /diagnostics) and retried with
+back-off; the node keeps running. Service ~/rezero (std_srvs/Trigger) takes a new baseline from the
+next baseline_samples frames; after a reconnect the baseline is re-taken only if the skin is at
+rest (diagnostics key ``baseline`` says which happened).
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
 from tactile_iht.hw.allegro_hand import apply_realtime
-from tactile_iht.hw.reskin_device import ReskinConfig, ReskinDevice, ReskinReading
+from tactile_iht.hw.reskin_device import ReskinConfig, ReskinDevice, ReskinReading, status_summary
 from tactile_iht.rosutil import SENSOR_QOS, declare_config, raw_cloud, run_node, stamp_from_seconds
 
 
@@ -72,21 +74,17 @@ class ReskinNode(Node):
     def _diagnostics(self) -> None:
         s = self.dev.status()
         st = DiagnosticStatus(name=f"{self.get_name()}: ReSkin {self.cfg.port}", hardware_id=self.cfg.port)
-        if s.config_error:
-            st.level, st.message = DiagnosticStatus.ERROR, s.config_error
-        elif not s.connected:
-            st.level, st.message = DiagnosticStatus.ERROR, f"not connected: {s.last_error}"
-        elif s.stale:
-            st.level, st.message = DiagnosticStatus.WARN, "stale: no valid frame"
-        elif not s.baseline_ready:
-            st.level, st.message = DiagnosticStatus.WARN, "taking baseline"
-        else:
-            st.level, st.message = DiagnosticStatus.OK, f"streaming at {s.rate_hz:.1f} Hz"
+        level, st.message = status_summary(s)
+        st.level = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}[level]
         temps = s.temperature_c or [float("nan")]
         vals = {"rate_hz": f"{s.rate_hz:.2f}", "delivered": s.delivered, "bad_frames": s.bad_frames,
                 "duplicates": s.duplicates, "garbage_bytes": s.garbage_bytes, "reconnects": s.reconnects,
-                "stale_events": s.stale_events, "last_sample_age_s": f"{s.last_sample_age_s:.3f}",
-                "stale": s.stale, "temperature_min_c": f"{min(temps):.1f}", "temperature_max_c": f"{max(temps):.1f}"}
+                "stale_events": s.stale_events, "open_failures": s.open_failures,
+                "last_sample_age_s": f"{s.last_sample_age_s:.3f}", "stale": s.stale,
+                "over_temperature": s.over_temperature, "overtemp_frames": s.overtemp_frames,
+                "baseline": s.baseline, "rezeroed_at_reconnect": s.rezeroed_at_reconnect,
+                "baseline_kept": s.baseline_kept, "last_error": s.last_error,
+                "temperature_min_c": f"{min(temps):.1f}", "temperature_max_c": f"{max(temps):.1f}"}
         st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()

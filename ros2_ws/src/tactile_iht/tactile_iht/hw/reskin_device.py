@@ -7,10 +7,20 @@ recorded bytes. Behaviour:
 
 - no valid frame for ``stale_timeout_s`` -> ``stale`` is set (nothing is republished), the port is
   closed and reopened with exponential back-off (``reconnect_min_s`` .. ``reconnect_max_s``);
-  a read error (unplug) does the same at once. After a reconnect the baseline is re-taken.
-- baseline: the mean of the first ``baseline_samples`` valid samples is subtracted from every
-  later sample; :meth:`ReskinDevice.rezero` takes a new one. No sample is delivered before the
-  baseline exists.
+  a read error (unplug) does the same at once. The back-off starts again at ``reconnect_min_s``
+  after a connection that delivered valid frames, and while the port's path is missing (unplugged)
+  it is polled every ``reconnect_min_s``, so a replug is picked up at once.
+- any open failure (missing port, a value pyserial refuses, anything else) is reported in the
+  status (``last_error``, ``open_failures``) and retried; the reader thread never dies of it.
+- baseline: the mean of the first ``baseline_samples`` (K) valid samples is subtracted from every
+  later sample; no sample is delivered before the first baseline exists. :meth:`ReskinDevice.rezero`
+  (the node's ~/rezero) takes a new one from the next K samples. After a reconnect samples are
+  delivered at once against the previous baseline, and the first K of them decide: if the skin is
+  at rest (every chip and axis: their mean within ``rest_tolerance_ut`` of the previous baseline
+  and their std within ``rest_std_ut``) the baseline is re-taken from them, else (a contact, or an
+  offset that changed) the previous one is kept. ``ReskinStatus.baseline`` says which happened.
+- a plausible frame hotter than ``temp_max_c`` is over-temperature: reported (``over_temperature``,
+  diagnostics ERROR), counted, not delivered, and not a stale port (nothing is reopened).
 - duplicates (a frame equal to the previous one: the firmware re-read its registers) are
   counted and, by default, not delivered.
 - no valid frame at all but a stream that parses with another chip count -> ``config_error``
@@ -21,12 +31,18 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+import os
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
 
 from .reskin_serial import FORMATS, FrameLimits, Sample, StreamParser, check_num_chips, detect_num_chips
+
+# pyserial's SerialBase.BAUDRATES: the rates every platform backend accepts.
+BAUDRATES = (50, 75, 110, 134, 150, 200, 300, 600, 1200, 1800, 2400, 4800, 9600, 19200, 38400, 57600,
+             115200, 230400, 460800, 500000, 576000, 921600, 1000000, 1152000, 1500000, 2000000, 2500000,
+             3000000, 3500000, 4000000)
 
 
 @dataclass
@@ -36,7 +52,7 @@ class ReskinConfig:
     port: str = "/dev/ttyACM0"
     """Serial device path; a udev /dev/serial/by-id/... name works (reopened by path)."""
     baudrate: int = 115200
-    """Nominal baud (native USB CDC ignores it)."""
+    """Nominal baud, one of pyserial's standard rates 50 .. 4000000 (native USB CDC ignores it)."""
     format: str = "binary"
     """Firmware stream: "binary" (burst float32 frames) or "text"."""
     num_chips: int = 16
@@ -50,7 +66,11 @@ class ReskinConfig:
     reconnect_max_s: float = 2.0
     """Largest reopen back-off, s."""
     baseline_samples: int = 20
-    """K: valid samples averaged into the baseline at start, after a reconnect and on re-zero."""
+    """K: valid samples averaged into the baseline at start and on re-zero, and compared with it after a reconnect."""
+    rest_tolerance_ut: float = 0.5
+    """At rest after a reconnect: the first K samples' mean is within this of the previous baseline on every axis, uT."""
+    rest_std_ut: float = 1.0
+    """At rest after a reconnect: the first K samples' std is within this on every axis, uT."""
     drop_duplicates: bool = True
     """Do not deliver a frame identical to the previous one."""
     xy_range_ut: float = 6600.0
@@ -60,7 +80,9 @@ class ReskinConfig:
     temp_min_c: float = -20.0
     """Frame validation: lowest plausible temperature, deg C."""
     temp_max_c: float = 85.0
-    """Frame validation: highest plausible temperature, deg C."""
+    """Over-temperature limit, deg C: hotter frames are reported and not delivered."""
+    temp_plausible_c: float = 150.0
+    """Frame validation: highest plausible temperature, deg C (above: garbage frame)."""
     diagnostics_period_s: float = 1.0
     """Diagnostics publication period, s."""
     realtime_priority: int = 0
@@ -71,18 +93,26 @@ class ReskinConfig:
             raise ValueError("port must be a device path, got an empty string")
         if self.format not in FORMATS:
             raise ValueError(f"format must be one of {FORMATS}, got {self.format!r}")
+        if isinstance(self.baudrate, bool) or self.baudrate not in BAUDRATES:
+            raise ValueError(f"baudrate must be one of pyserial's standard rates "
+                             f"{', '.join(map(str, BAUDRATES))} (native USB CDC ignores it), got {self.baudrate!r}")
         check_num_chips(self.num_chips)
-        for name in ("read_timeout_s", "stale_timeout_s", "reconnect_min_s", "reconnect_max_s", "diagnostics_period_s"):
+        for name in ("read_timeout_s", "stale_timeout_s", "reconnect_min_s", "reconnect_max_s", "diagnostics_period_s",
+                     "rest_tolerance_ut", "rest_std_ut"):
             v = float(getattr(self, name))
             if not (v > 0 and np.isfinite(v)):
-                raise ValueError(f"{name} must be a finite number > 0 s, got {getattr(self, name)!r}")
+                unit = "uT" if name.endswith("_ut") else "s"
+                raise ValueError(f"{name} must be a finite number > 0 {unit}, got {getattr(self, name)!r}")
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError(f"reconnect_max_s ({self.reconnect_max_s}) must be >= reconnect_min_s ({self.reconnect_min_s})")
         if self.read_timeout_s >= self.stale_timeout_s:
             raise ValueError(f"read_timeout_s ({self.read_timeout_s}) must be below stale_timeout_s ({self.stale_timeout_s})")
         if int(self.baseline_samples) < 1:
             raise ValueError(f"baseline_samples must be >= 1, got {self.baseline_samples}")
-        self.limits = FrameLimits(self.xy_range_ut, self.z_range_ut, self.temp_min_c, self.temp_max_c)
+        if not self.temp_min_c < self.temp_max_c <= self.temp_plausible_c:
+            raise ValueError(f"need temp_min_c < temp_max_c <= temp_plausible_c, got {self.temp_min_c}, "
+                             f"{self.temp_max_c}, {self.temp_plausible_c} deg C")
+        self.limits = FrameLimits(self.xy_range_ut, self.z_range_ut, self.temp_min_c, self.temp_plausible_c)
 
 
 class ByteSource(Protocol):
@@ -106,7 +136,13 @@ class SerialSource:
             self._ser = serial.Serial(self.port, self.baudrate, timeout=0, exclusive=True)
         except serial.SerialException as e:
             raise OSError(f"cannot open serial port {self.port!r} (parameter port): {e}") from None
-        self._ser.reset_input_buffer()   # start from fresh bytes, not a stale buffer
+        except (ValueError, TypeError) as e:   # a setting pyserial refuses (e.g. baudrate -1)
+            raise OSError(f"cannot open serial port {self.port!r} with baudrate={self.baudrate!r}: {e}") from None
+        try:
+            self._ser.reset_input_buffer()   # start from fresh bytes, not a stale buffer
+        except (serial.SerialException, OSError) as e:
+            self.close()
+            raise OSError(f"serial port {self.port!r} lost while opening: {e}") from None
 
     def read(self, timeout_s: float) -> bytes:
         import serial
@@ -178,12 +214,42 @@ class ReskinStatus:
     garbage_bytes: int = 0
     reconnects: int = 0
     stale_events: int = 0
+    open_failures: int = 0
+    """Opens that failed (missing port, a refused setting, ...); each is retried."""
     rate_hz: float = 0.0
     last_sample_age_s: float = float("inf")
     baseline_ready: bool = False
+    baseline: str = ""
+    """How the baseline in use was taken (start, ~/rezero, re-zeroed at rest or kept at a reconnect)."""
+    rezeroed_at_reconnect: int = 0
+    """Reconnects after which the skin was at rest and the baseline was re-taken."""
+    baseline_kept: int = 0
+    """Reconnects after which the skin was not at rest and the previous baseline was kept."""
+    over_temperature: bool = False
+    """The last plausible frame had a chip above temp_max_c."""
+    overtemp_frames: int = 0
+    overtemp_message: str = ""
     temperature_c: list = field(default_factory=list)
     last_error: str = ""
     config_error: str = ""
+    reader_alive: bool = False
+
+
+def status_summary(s: ReskinStatus) -> tuple[str, str]:
+    """(level "OK" / "WARN" / "ERROR", one-line message) for diagnostics, most severe first."""
+    if s.config_error:
+        return "ERROR", s.config_error
+    if not s.reader_alive:
+        return "ERROR", f"reader thread not running: {s.last_error or 'stopped'}"
+    if not s.connected:
+        return "ERROR", f"not connected: {s.last_error}"
+    if s.over_temperature:
+        return "ERROR", s.overtemp_message
+    if s.stale:
+        return "WARN", "stale: no valid frame"
+    if not s.baseline_ready:
+        return "WARN", "taking baseline"
+    return "OK", f"streaming at {s.rate_hz:.1f} Hz; baseline: {s.baseline}"
 
 
 class ReskinDevice:
@@ -199,8 +265,10 @@ class ReskinDevice:
         self.parser = StreamParser(cfg.num_chips, cfg.format, cfg.limits)
         self._lock = threading.Lock()
         self._status = ReskinStatus()
-        self._baseline_acc: list[np.ndarray] = []
-        self._baseline: np.ndarray | None = None
+        self._baseline_acc: list[np.ndarray] = []      # samples for a new baseline (delivery paused)
+        self._baseline_why = "start"
+        self._baseline: np.ndarray | None = None       # (N, 3) tesla
+        self._check: list[np.ndarray] | None = None    # first K samples after a reconnect (delivered)
         self._times: deque[float] = deque(maxlen=200)
         self._last_valid = 0.0
         self._probe = bytearray()
@@ -217,11 +285,13 @@ class ReskinDevice:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
 
-    def rezero(self) -> None:
+    def rezero(self, why: str = "~/rezero") -> None:
         """Take a new baseline from the next K valid samples (delivery pauses meanwhile)."""
         with self._lock:
             self._baseline = None
             self._baseline_acc = []
+            self._baseline_why = why
+            self._check = None
             self._status.baseline_ready = False
 
     def status(self) -> ReskinStatus:
@@ -234,65 +304,111 @@ class ReskinDevice:
             st = self.parser.stats
             s.duplicates, s.bad_frames, s.garbage_bytes = st.duplicates, st.bad_frames, st.garbage_bytes
             s.temperature_c = list(s.temperature_c)
+            s.reader_alive = self._thread is not None and self._thread.is_alive()
             return s
 
     # ---------------------------------------------------------------------------------------
     def _run(self) -> None:
-        backoff = self.cfg.reconnect_min_s
         while not self._stop.is_set():
-            src = self._factory()
             try:
+                self._serve()
+            except Exception as e:   # a bug outside the guarded calls: report it and start over
+                msg = f"reader error {type(e).__name__}: {e}"
+                self._set(connected=False, stale=True, last_error=msg)
+                self._log("error", f"{self.cfg.port}: {msg}; restarting the reader loop")
+                self._stop.wait(self.cfg.reconnect_min_s)
+        self._set(connected=False, stale=True)
+
+    def _serve(self) -> None:
+        cfg = self.cfg
+        backoff = cfg.reconnect_min_s
+        while not self._stop.is_set():
+            try:
+                src = self._factory()
                 src.open()
-            except OSError as e:
-                self._set(connected=False, stale=True, last_error=str(e))
-                self._log("warn", f"{e}; retrying in {backoff:.2f} s")
-                self._stop.wait(backoff)
-                backoff = min(2 * backoff, self.cfg.reconnect_max_s)
+            except Exception as e:   # any open failure is reported and retried, never fatal to the reader
+                msg = str(e) if isinstance(e, OSError) else f"cannot open {cfg.port!r}: {type(e).__name__}: {e}"
+                with self._lock:
+                    self._status.connected, self._status.stale, self._status.last_error = False, True, msg
+                    self._status.open_failures += 1
+                self._log("warn", f"{msg}; retrying in {backoff:.2f} s")
+                self._wait_retry(backoff)
+                backoff = min(2 * backoff, cfg.reconnect_max_s)
                 continue
-            self._log("info", f"opened {self.cfg.port}")
-            self._set(connected=True, last_error="")
-            self.parser.reset()
-            self.rezero()
-            self._probe.clear()
-            reason = self._read_until_lost(src)
-            src.close()
+            self._log("info", f"opened {cfg.port}")
+            self._on_open()
+            try:
+                reason, got_valid = self._read_until_lost(src)
+            except Exception as e:   # a bug or an unexpected error below: report it, reopen
+                reason, got_valid = f"reader error {type(e).__name__}: {e}", False
+                self._log("error", f"{cfg.port}: {reason}")
+            try:
+                src.close()
+            except Exception:
+                pass
+            if self._stop.is_set():
+                break
             with self._lock:
                 self._status.connected = False
                 self._status.stale = True
                 self._status.reconnects += 1
-            self._log("warn", f"{self.cfg.port}: {reason}; closing and reopening")
-            if reason.startswith("no valid frame"):
-                with self._lock:
+                self._status.last_error = reason
+                if reason.startswith("no valid frame"):
                     self._status.stale_events += 1
-            else:
-                backoff = self.cfg.reconnect_min_s
-            self._stop.wait(backoff)
-            backoff = min(2 * backoff, self.cfg.reconnect_max_s)
-        self._set(connected=False, stale=True)
+            self._log("warn", f"{cfg.port}: {reason}; closing and reopening")
+            if got_valid:    # a good connection: the next trouble starts from the shortest back-off
+                backoff = cfg.reconnect_min_s
+            self._wait_retry(backoff)
+            backoff = min(2 * backoff, cfg.reconnect_max_s)
 
-    def _read_until_lost(self, src: ByteSource) -> str:
+    def _wait_retry(self, backoff: float) -> None:
+        """Wait `backoff` s before the next open, but retry at once when the port's path was
+        missing (unplugged) and appears (replugged); checked every reconnect_min_s."""
+        end = time.monotonic() + backoff
+        missing = not os.path.exists(self.cfg.port)
+        while not self._stop.is_set():
+            rem = end - time.monotonic()
+            if rem <= 0 or (missing and os.path.exists(self.cfg.port)):
+                return
+            self._stop.wait(min(rem, self.cfg.reconnect_min_s))
+
+    def _on_open(self) -> None:
+        with self._lock:
+            self._status.connected, self._status.last_error = True, ""
+            self.parser.reset()
+            self._probe.clear()
+            if self._baseline is not None:
+                self._check = []          # decide from the first K samples: re-zero at rest, else keep
+            else:
+                self._baseline_acc = []   # no baseline yet (start, or ~/rezero pending): take it
+
+    def _read_until_lost(self, src: ByteSource) -> tuple[str, bool]:
+        """Read until the port is lost, stale or stopped: (reason, whether any valid frame came)."""
         cfg = self.cfg
         opened = time.monotonic()
         last_valid = opened
+        got_valid = False
         while not self._stop.is_set():
             try:
                 data = src.read(cfg.read_timeout_s)
             except OSError as e:
-                return f"read error ({e})"
+                return f"read error ({e})", got_valid
             now = time.monotonic()
             if data:
                 stamp = time.time()
                 items = self.parser.feed(data)
                 if items:
                     last_valid = now
+                    got_valid = True
                     self._probe.clear()
                     for sample, dup in items:
                         self._accept(sample, dup, stamp, now)
                 else:
                     self._check_chip_count(data)
             if now - last_valid > cfg.stale_timeout_s:
-                return f"no valid frame for {now - last_valid:.3f} s (stale_timeout_s={cfg.stale_timeout_s})"
-        return "stopped"
+                return (f"no valid frame for {now - last_valid:.3f} s (stale_timeout_s={cfg.stale_timeout_s})",
+                        got_valid)
+        return "stopped", got_valid
 
     def _check_chip_count(self, data: bytes) -> None:
         # Only a stream with no valid frame at all gets probed for a different chip count.
@@ -309,26 +425,75 @@ class ReskinDevice:
             self._probe.clear()
 
     def _accept(self, sample: Sample, dup: bool, stamp: float, now: float) -> None:
+        cfg = self.cfg
+        log = None
         with self._lock:
+            st = self._status
             self._last_valid = now
-            self._status.stale = False
-            self._status.temperature_c = sample.temperature_c.tolist()
-            if dup and self.cfg.drop_duplicates:
-                return
-            if self._baseline is None:
+            st.stale = False
+            st.temperature_c = sample.temperature_c.tolist()
+            hot = sample.temperature_c > cfg.temp_max_c
+            if hot.any():
+                k = int(np.argmax(sample.temperature_c))
+                st.overtemp_frames += 1
+                st.overtemp_message = (f"over-temperature: {int(hot.sum())} chip(s) above temp_max_c={cfg.temp_max_c} deg C, "
+                                       f"hottest chip {k} at {sample.temperature_c[k]:.1f} deg C; frames not delivered")
+                if not st.over_temperature:
+                    log = ("error", st.overtemp_message)
+                st.over_temperature = True
+            else:
+                if st.over_temperature:
+                    log = ("info", f"temperature back below temp_max_c={cfg.temp_max_c} deg C")
+                st.over_temperature = False
+            if hot.any() or (dup and cfg.drop_duplicates):
+                reading = None
+            elif self._baseline is None:
+                reading = None
                 self._baseline_acc.append(sample.field_t)
-                if len(self._baseline_acc) >= self.cfg.baseline_samples:
+                if len(self._baseline_acc) >= cfg.baseline_samples:
                     self._baseline = np.mean(self._baseline_acc, axis=0)
-                    self._status.baseline_ready = True
-                return
-            self._status.delivered += 1
-            seq = self._status.delivered
-            self._times.append(now)
-            reading = ReskinReading(stamp, sample.field_t - self._baseline, sample.temperature_c, seq)
+                    st.baseline_ready = True
+                    st.baseline = f"{self._baseline_why}: mean of the first {cfg.baseline_samples} samples"
+            else:
+                if self._check is not None:
+                    self._check.append(sample.field_t)
+                    if len(self._check) >= cfg.baseline_samples:
+                        log = self._decide_reconnect_baseline()
+                st.delivered += 1
+                self._times.append(now)
+                reading = ReskinReading(stamp, sample.field_t - self._baseline, sample.temperature_c, st.delivered)
+        if log:
+            self._log(*log)
+        if reading is None:
+            return
         try:
             self._on_reading(reading)
         except Exception as e:  # a failing consumer must not kill the reader (it owns reconnects)
             self._log("error", f"on_reading callback failed: {e!r}")
+
+    def _decide_reconnect_baseline(self) -> tuple[str, str]:
+        """First K samples after a reconnect (lock held): re-take the baseline from them if the
+        skin is at rest, else keep the previous one. Returns the log line."""
+        cfg = self.cfg
+        arr = np.asarray(self._check)                       # (K, N, 3) tesla
+        self._check = None
+        mean = arr.mean(axis=0)
+        shift = np.abs(mean - self._baseline) * 1e6         # (N, 3) uT
+        spread = arr.std(axis=0) * 1e6
+        ks, ka = np.unravel_index(int(np.argmax(shift)), shift.shape)
+        where = f"chip {ks} {'xyz'[ka]}"
+        st = self._status
+        if shift.max() <= cfg.rest_tolerance_ut and spread.max() <= cfg.rest_std_ut:
+            self._baseline = mean
+            st.rezeroed_at_reconnect += 1
+            st.baseline = (f"re-zeroed at reconnect {st.reconnects}: at rest (largest shift {shift.max():.2f} uT at "
+                           f"{where} <= rest_tolerance_ut, largest std {spread.max():.2f} uT <= rest_std_ut)")
+        else:
+            st.baseline_kept += 1
+            st.baseline = (f"kept at reconnect {st.reconnects}: not at rest (largest shift {shift.max():.2f} uT at "
+                           f"{where}, rest_tolerance_ut={cfg.rest_tolerance_ut}; largest std {spread.max():.2f} uT, "
+                           f"rest_std_ut={cfg.rest_std_ut}); ~/rezero takes a new one")
+        return "info", f"{self.cfg.port}: baseline {st.baseline}"
 
     def _set(self, **kw) -> None:
         with self._lock:

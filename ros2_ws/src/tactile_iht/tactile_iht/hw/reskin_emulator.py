@@ -12,12 +12,21 @@ USB board going away and coming back.
 Faults (``kind@t:arg``, t in s after start): garbage (arg bytes of noise), drop (cut arg bytes
 from one frame), duplicate (repeat one frame arg times), stall (no bytes for arg s), unplug
 (gone for arg s), overtemp (chip temperature arg deg C for 1 s), nan (one frame with NaN).
+
+``--open-midline N`` models a board that keeps sending while the host has the port closed: each
+time the host opens the port (seen as its input flush, TIOCPKT_FLUSHREAD on the pty master), the
+first bytes it gets are a frame without its first N bytes, i.e. a text line cut inside its first
+number when N is shorter than that number.
 """
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
+import select
 import signal
+import struct
+import termios
 import threading
 import time
 import tty
@@ -62,12 +71,16 @@ def field_model_source(model, signals: Callable[[float], np.ndarray]) -> FieldSo
 
 class ReskinEmulator:
     def __init__(self, num_chips: int = 16, fmt: str = "binary", rate_hz: float = 78.0,
-                 source: FieldSource | None = None, link: str | None = None, seed: int = 0) -> None:
+                 source: FieldSource | None = None, link: str | None = None, seed: int = 0,
+                 open_midline: int = 0) -> None:
         if fmt not in FORMATS:
             raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
         self.num_chips, self.fmt, self.rate_hz = num_chips, fmt, float(rate_hz)
         self.source = source or scripted_source(num_chips, seed)
         self.link = link
+        self.open_midline = int(open_midline)
+        """Bytes cut from the front of the first frame after each host open (0 = whole frames)."""
+        self.host_opens = 0       # input flushes seen (with open_midline > 0)
         self.rng = np.random.default_rng(seed + 1)
         self._lock = threading.Lock()
         self._master = self._slave = -1
@@ -95,6 +108,8 @@ class ReskinEmulator:
             master, slave = os.openpty()
             tty.setraw(slave)           # binary-clean: no CR/LF translation, no echo
             os.set_blocking(master, False)
+            if self.open_midline > 0:   # packet mode: the host's tcflush shows up on the master
+                fcntl.ioctl(master, termios.TIOCPKT, struct.pack("i", 1))
             self._master, self._slave = master, slave
             self.slave_name = os.ttyname(slave)
             if self.link:
@@ -171,7 +186,7 @@ class ReskinEmulator:
             deadline = self.t0 + k * period
             delay = deadline - time.monotonic()
             if delay > 0:
-                self._stop.wait(delay)
+                self._wait(delay)
             now = time.monotonic()
             while sched and now - self.t0 >= sched[0][0]:
                 _, kind, arg = sched.pop(0)
@@ -199,6 +214,41 @@ class ReskinEmulator:
                 if self.log_writes:
                     self.write_log.append((self.frames_written, time.time()))
 
+    def _wait(self, delay: float) -> None:
+        """Sleep `delay` s; with open_midline, answer each host open (its input flush) at once
+        with a frame cut at the front."""
+        if self.open_midline <= 0:
+            self._stop.wait(delay)
+            return
+        end = time.monotonic() + delay
+        while not self._stop.is_set():
+            rem = end - time.monotonic()
+            if rem <= 0:
+                return
+            fd = self._master
+            try:
+                ready = select.select([fd], [], [], min(rem, 0.005))[0] if fd >= 0 else time.sleep(min(rem, 0.005))
+                if not ready:
+                    continue
+                with self._lock:
+                    pkt = os.read(fd, 4096) if fd == self._master else b""
+            except (OSError, ValueError):      # unplugged meanwhile
+                continue
+            if pkt and pkt[0] & termios.TIOCPKT_FLUSHREAD:
+                # pyserial's open flushes, and the driver may flush again right after: write the
+                # one cut frame once the flushes have settled (20 ms without another), else two
+                # cut frames would follow each other.
+                try:
+                    while select.select([fd], [], [], 0.02)[0]:
+                        with self._lock:
+                            if fd == self._master:
+                                os.read(fd, 4096)
+                except (OSError, ValueError):
+                    continue
+                self.host_opens += 1
+                frame = self._frame(time.monotonic() - self.t0)
+                self._write(frame[min(self.open_midline, len(frame) - 1):])
+
     def _nan_frame(self, t: float) -> bytes:
         field_t, temp = self.source(t)
         f = np.asarray(field_t, dtype=np.float64) * 1e6
@@ -216,10 +266,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", action="append", default=[], metavar="T:DBX_UT",
                     help="add a Bx step of DBX_UT microtesla on every chip at T s")
     ap.add_argument("--fault", action="append", default=[], metavar="KIND@T:ARG")
+    ap.add_argument("--open-midline", type=int, default=0, metavar="N",
+                    help="after each host open, start with a frame missing its first N bytes")
     ap.add_argument("--duration", type=float, default=0.0, help="s; 0 = until interrupted")
     a = ap.parse_args(argv)
     steps = [(float(s.split(":")[0]), float(s.split(":")[1]) * 1e-6) for s in a.step]
-    emu = ReskinEmulator(a.chips, a.format, a.rate, scripted_source(a.chips, a.seed, steps=steps), a.link, a.seed)
+    emu = ReskinEmulator(a.chips, a.format, a.rate, scripted_source(a.chips, a.seed, steps=steps), a.link, a.seed,
+                         a.open_midline)
     emu.schedule = [parse_fault(s, FAULTS, "stall@3:0.5") for s in a.fault]
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))   # clean up the link
     stop_on_sigint()

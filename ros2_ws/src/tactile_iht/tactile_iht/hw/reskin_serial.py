@@ -33,8 +33,9 @@ class FrameLimits:
     """|Bz| above this (uT) is outside the chip's range."""
     temp_min_c: float = -20.0
     """Lowest plausible chip temperature, deg C."""
-    temp_max_c: float = 85.0
-    """Highest plausible chip temperature, deg C."""
+    temp_max_c: float = 150.0
+    """Highest plausible chip temperature, deg C (above it the frame is garbage, e.g. an
+    uninitialised I2C read; a hot but plausible chip is the driver's over-temperature check)."""
 
     def __post_init__(self) -> None:
         if not (self.xy_range_ut > 0 and self.z_range_ut > 0):
@@ -162,6 +163,13 @@ class StreamParser:
     otherwise the parser tries the next offset whose window ends on a CRLF, discarding the bytes
     before it (so one dropped byte costs one frame, not the rest of the stream). Text: lines are
     split at CRLF; a bad line is dropped. Each returned item is (Sample, is_duplicate).
+
+    Start of a stream: a port opened while the board is sending starts anywhere in a line, and the
+    tail of a line cut inside its first number still has the right number of values (a truncated
+    first value, e.g. "0.00" from "150.00"). So in text format everything up to and including the
+    first line end after creation or :meth:`reset` is dropped (counted as garbage bytes). The
+    binary format needs no such rule: a window is only accepted at the full frame length, ending in
+    CRLF and validating, and a frame's tail is shorter than that.
     """
 
     num_chips: int
@@ -176,11 +184,14 @@ class StreamParser:
             raise ValueError(f"format must be one of {FORMATS}, got {self.fmt!r}")
         self._buf = bytearray()
         self._prev: bytes | None = None
+        self._synced = False      # text: the first line end since creation/reset has been seen
 
     def reset(self) -> None:
-        """Forget buffered bytes and the duplicate reference (after a reconnect)."""
+        """Forget buffered bytes and the duplicate reference (after a reconnect); in text format
+        the bytes before the next line end are dropped again."""
         self._buf.clear()
         self._prev = None
+        self._synced = False
 
     def feed(self, data: bytes) -> list[tuple[Sample, bool]]:
         self._buf += data
@@ -227,6 +238,12 @@ class StreamParser:
     def _parse_text(self) -> list[tuple[Sample, bool]]:
         out: list[tuple[Sample, bool]] = []
         buf = self._buf
+        if not self._synced:
+            p = buf.find(b"\n")
+            cut = len(buf) if p < 0 else p + 1
+            self.stats.garbage_bytes += cut
+            del buf[:cut]
+            self._synced = p >= 0
         while True:
             p = buf.find(b"\n")
             if p < 0:
