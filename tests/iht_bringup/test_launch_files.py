@@ -91,6 +91,20 @@ def test_hardware_launch_matches_the_graph(monkeypatch):
     assert nodes[2]["parameters"][-1] == {"can_channel": "can0"}
 
 
+@pytest.mark.parametrize("name", ["sim_graph.launch.py", "hardware_graph.launch.py"])
+def test_launches_load_the_loopback_dds_profile_unless_switched_off(name, monkeypatch, tmp_path):
+    for v in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.delenv(v, raising=False)
+    _stub_launch(monkeypatch)
+    on = _evaluate(LAUNCH_DIR / name, {"output": str(tmp_path)})
+    off = _evaluate(LAUNCH_DIR / name, {"output": str(tmp_path), "loopback_dds": "false"})
+    for n in on:
+        assert Path(n["additional_env"]["FASTRTPS_DEFAULT_PROFILES_FILE"]).is_file()
+        assert n["additional_env"]["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    for n in off:
+        assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in n["additional_env"]
+
+
 def test_every_parameter_file_is_installed():
     for p in sim_graph("raw", record=True, viewer=True) + hardware_graph(record=True, viewer=True):
         assert p.is_installed(), p.executable_path()

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 RUN_STAMP = "%Y%m%d-%H%M%S"                   # UTC time in run and bag folder names
 SIM_GRAPH_PARAMS = "sim_graph.yaml"          # iht_bringup/config: sim-specific overrides (use_sim_time)
 HARDWARE_GRAPH_PARAMS = "hardware_graph.yaml"
+LOOPBACK_DDS_PROFILE = "fastdds_loopback.xml"  # iht_bringup/config: Fast DDS transports on 127.0.0.1 only
+PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")   # Fast DDS 2.x, 3.x
 
 
 @dataclass
@@ -106,6 +108,21 @@ def hardware_graph(record: bool = False, viewer: bool = False, policy: dict | No
         procs.append(NodeProc("viewer_node", "iht_bringup", "viewer_node", _own("viewer_node", "iht_bringup", HARDWARE_GRAPH_PARAMS),
                               dict(viewer_params or {})))
     return procs
+
+
+def dds_env(loopback: bool = True, environ: dict | None = None) -> dict[str, str]:
+    """Environment variables for a graph's node processes: discovery on this host
+    (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the environment sets a range) and, with
+    `loopback`, the loopback-only Fast DDS profile (UDPv4 on 127.0.0.1 and shared memory, so
+    no DDS socket listens on another interface). A profile the user has set already is kept.
+    loopback=False is for a graph spread over several machines."""
+    environ = os.environ if environ is None else environ
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "LOCALHOST"}
+    if loopback and not any(environ.get(v) for v in PROFILE_VARS):
+        from ament_index_python.packages import get_package_share_directory
+        path = os.path.join(get_package_share_directory("iht_bringup"), "config", LOOPBACK_DDS_PROFILE)
+        env.update({v: path for v in PROFILE_VARS})
+    return env
 
 
 def utc_stamp() -> str:

@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .graph import NodeProc, sim_graph, utc_stamp
+from .graph import NodeProc, dds_env, sim_graph, utc_stamp
 
 STARTUP_TIMEOUT_S = 90.0
 MAX_POSE_GAP_S = 0.05   # one control step: a longer gap in the poses means they were lost, not late
@@ -93,10 +93,11 @@ class GraphCrashed(RuntimeError):
 class Supervisor:
     """Start, watch and stop a list of node processes; logs go to <log_dir>/<name>.log."""
 
-    def __init__(self, procs: list[NodeProc], log_dir: Path, env: dict | None = None, echo=print):
+    def __init__(self, procs: list[NodeProc], log_dir: Path, env: dict | None = None, echo=print,
+                 loopback_dds: bool = True):
         self.procs, self.log_dir, self.echo = procs, Path(log_dir), echo
         self.env = dict(os.environ if env is None else env)
-        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # DDS stays on this machine
+        self.env.update(dds_env(loopback_dds, self.env))   # DDS on this machine; sockets on 127.0.0.1
         self.env["PYTHONUNBUFFERED"] = "1"
         self.running: list[Running] = []
 
@@ -258,6 +259,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="output folder (logs, summary.json, bag, plots); default runs/sim_graph/<UTC time>, new for each run. "
                          "A folder that already holds a bag is refused")
     ap.add_argument("--param", action="append", default=[], metavar="NODE.NAME:=VALUE", help="extra parameter for one node")
+    ap.add_argument("--no-loopback-dds", dest="loopback_dds", action="store_false",
+                    help="do not load the loopback-only Fast DDS profile (iht_bringup/config/fastdds_loopback.xml): "
+                         "the graph's DDS sockets then listen on every interface (discovery stays LOCALHOST)")
     ap.add_argument("--stop-timeout", type=_positive("s"), default=10.0, help="seconds from SIGINT to SIGTERM")
     ap.add_argument("--startup-timeout", type=_positive("s"), default=STARTUP_TIMEOUT_S,
                     help="wall seconds for the listeners to receive the simulation, and again for the policy to start acting")
@@ -408,9 +412,10 @@ def run(a: argparse.Namespace, echo=print) -> int:
     else:
         out = new_run_dir()
     procs = make_graph(a, out)
+    os.environ.update(dds_env(a.loopback_dds))   # this process's own listener too, before its first DDS participant
     monitor = GraphMonitor("sim_graph_supervisor", keep_joints=False, depth=5000,
                            topics=(C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION)).start()
-    sup = Supervisor(procs, out / "logs", echo=echo)
+    sup = Supervisor(procs, out / "logs", echo=echo, loopback_dds=a.loopback_dds)
     code, reason, t_start = 0, "", None
     errors: list[str] = []
     interrupted = False

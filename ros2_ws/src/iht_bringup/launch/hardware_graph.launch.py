@@ -1,5 +1,5 @@
 """ros2 launch iht_bringup hardware_graph.launch.py [reskin_port:=/dev/reskin] [can_channel:=can0]
-[checkpoint:=PATH] [record:=false] [viewer:=false] [output:=runs/hardware]
+[checkpoint:=PATH] [record:=false] [viewer:=false] [output:=runs/hardware] [loopback_dds:=true]
 
 The robot graph: reskin_node (serial) -> binarizer_node -> policy_node -> allegro_node (CAN, 300 Hz
 PD), with the process list and parameter files of iht_bringup/graph.py (hardware_graph). Device
@@ -12,7 +12,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from iht_bringup.graph import hardware_graph, launch_outputs
+from iht_bringup.graph import dds_env, hardware_graph, launch_outputs
 
 ARGS = {
     "reskin_port": ("/dev/reskin", "ReSkin serial device (docker/99-reskin.rules makes /dev/reskin)"),
@@ -20,6 +20,8 @@ ARGS = {
     "checkpoint": ("", "policy checkpoint; empty = the packaged s3_axis.pt"),
     "record": ("false", "run recorder_node (bag in <output>/bag_<UTC time>)"),
     "viewer": ("false", "run viewer_node (rerun, <output>/viewer_<UTC time>.rrd)"),
+    "loopback_dds": ("true", "Fast DDS on 127.0.0.1 only (iht_bringup/config/fastdds_loopback.xml); "
+                             "false for a graph spread over several machines"),
     "output": ("runs/hardware", "output folder for the bags and .rrd files, one of each per launch"),
     "labels": ("", "recorder labels, e.g. policy=s3_axis,object=hammer,tilt_deg=15"),
 }
@@ -35,8 +37,9 @@ def _nodes(context):
         recorder={"output": bag, "labels": v["labels"]},
         reskin={"port": v["reskin_port"]}, allegro={"can_channel": v["can_channel"]},
         viewer_params={"rrd_path": rrd})
+    env = dds_env(truthy(v["loopback_dds"]))
     return [Node(package=p.package, executable=p.executable, name=p.name, output="screen",
-                 parameters=[*p.params_paths(), p.overrides]) for p in procs]
+                 parameters=[*p.params_paths(), p.overrides], additional_env=env) for p in procs]
 
 
 def generate_launch_description():

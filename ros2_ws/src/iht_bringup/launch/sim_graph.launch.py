@@ -1,5 +1,5 @@
 """ros2 launch iht_bringup sim_graph.launch.py [object:=cylinder] [tilt_deg:=0.0] [mode:=tactile|raw]
-[checkpoint:=PATH] [record:=false] [viewer:=false] [output:=runs/sim_graph] [real_time_factor:=1.0]
+[checkpoint:=PATH] [record:=false] [viewer:=false] [output:=runs/sim_graph] [real_time_factor:=1.0] [loopback_dds:=true]
 
 The simulated graph for a real ROS 2 install: the same process list and parameter files as the
 supervisor (`sim_graph`, iht_bringup/graph.py). Each launch records to its own bag,
@@ -12,7 +12,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from iht_bringup.graph import launch_outputs, sim_graph
+from iht_bringup.graph import dds_env, launch_outputs, sim_graph
 
 ARGS = {
     "object": ("cylinder", "sim object: cylinder, cylinder_train, hammer, screwdriver, bottle"),
@@ -23,6 +23,8 @@ ARGS = {
     "real_time_factor": ("1.0", "sim seconds per wall second (0 = as fast as possible)"),
     "record": ("false", "run recorder_node (bag in <output>/bag_<UTC time>)"),
     "viewer": ("false", "run viewer_node (rerun, <output>/viewer_<UTC time>.rrd)"),
+    "loopback_dds": ("true", "Fast DDS on 127.0.0.1 only (iht_bringup/config/fastdds_loopback.xml); "
+                             "false for a graph spread over several machines"),
     "output": ("runs/sim_graph", "output folder for the bags and .rrd files, one of each per launch"),
 }
 
@@ -39,8 +41,9 @@ def _nodes(context):
         recorder={"output": bag,
                   "labels": f"object={v['object']},tilt_deg={v['tilt_deg']},seed={v['seed']},mode={v['mode']}"},
         viewer_params={"rrd_path": rrd, "scene_object": v["object"]})
+    env = dds_env(truthy(v["loopback_dds"]))
     return [Node(package=p.package, executable=p.executable, name=p.name, output="screen",
-                 parameters=[*p.params_paths(), p.overrides]) for p in procs]
+                 parameters=[*p.params_paths(), p.overrides], additional_env=env) for p in procs]
 
 
 def generate_launch_description():
