@@ -37,7 +37,7 @@ def run(seconds: float, load: bool, port: int, rt: bool) -> dict:
     from sensor_msgs.msg import JointState
 
     from tactile_iht import constants as C
-    from tactile_iht.rosutil import COMMAND_QOS, SENSOR_QOS
+    from iht_ros.rosutil import COMMAND_QOS, SENSOR_QOS
 
     env = dict(os.environ)
     procs = []

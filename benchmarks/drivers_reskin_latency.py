@@ -35,7 +35,7 @@ def main() -> int:
     from sensor_msgs.msg import PointCloud2
 
     from tactile_iht.hw.reskin_emulator import ReskinEmulator
-    from tactile_iht.rosutil import SENSOR_QOS, cloud_fields
+    from iht_ros.rosutil import SENSOR_QOS, cloud_fields
 
     rng = np.random.default_rng(0)
     base = np.column_stack([rng.normal(0, 50e-6, 16), rng.normal(0, 50e-6, 16), rng.normal(-400e-6, 50e-6, 16)])

@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState, PointCloud2  # noqa: E402
 
 from tactile_iht import constants as C  # noqa: E402
 from tactile_iht.io.synth import object_motion  # noqa: E402
-from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, joint_state_msg, raw_cloud,  # noqa: E402
+from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, joint_state_msg, raw_cloud,  # noqa: E402
                                  stamp_from_seconds, tactile_cloud)
 
 CLOCK_HZ = 100.0

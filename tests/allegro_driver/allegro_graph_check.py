@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import COMMAND_QOS, SENSOR_QOS, joint_vector
+from iht_ros.rosutil import COMMAND_QOS, SENSOR_QOS, joint_vector
 
 
 def main(work: str, port: int, node_exe: str) -> None:

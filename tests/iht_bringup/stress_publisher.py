@@ -20,7 +20,7 @@ from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from sensor_msgs.msg import JointState, PointCloud2  # noqa: E402
 
 from tactile_iht import constants as C  # noqa: E402
-from tactile_iht.rosutil import SENSOR_QOS, joint_state_msg, raw_cloud, stamp_from_seconds  # noqa: E402
+from iht_ros.rosutil import SENSOR_QOS, joint_state_msg, raw_cloud, stamp_from_seconds  # noqa: E402
 
 _stop = False
 

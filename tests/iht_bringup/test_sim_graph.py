@@ -254,7 +254,7 @@ def test_a_node_that_dies_stops_the_graph_with_its_reason(ckpt, tmp_path):
 HANGING_NODE = '''
 import time
 from rclpy.node import Node
-from tactile_iht.rosutil import run_node
+from iht_ros.rosutil import run_node
 
 class Hangs(Node):
     def __init__(self):

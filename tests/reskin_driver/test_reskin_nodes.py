@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from tactile_iht.rosutil import SENSOR_QOS, cloud_fields  # noqa: E402
+from iht_ros.rosutil import SENSOR_QOS, cloud_fields  # noqa: E402
 
 pytestmark = pytest.mark.slow
 

@@ -9,7 +9,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from iht_bringup.recorder_node import RecorderConfig  # noqa: E402
 from reskin_driver.binarizer_node import BinarizerNodeConfig  # noqa: E402
-from tactile_iht.rosutil import declare_config  # noqa: E402
+from iht_ros.rosutil import declare_config  # noqa: E402
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ from iht_bringup.graph import NodeProc
 from iht_bringup.graph_monitor import GraphMonitor
 from iht_bringup.sim_graph import Supervisor
 from tactile_iht import constants as C
-from tactile_iht.rosutil import COMMAND_QOS, SENSOR_QOS, joint_state_msg
+from iht_ros.rosutil import COMMAND_QOS, SENSOR_QOS, joint_state_msg
 
 
 def sim_proc(**overrides) -> NodeProc:
@@ -61,7 +61,7 @@ def test_topics_rates_commands_by_name_and_reset(tmp_path, monitor):
         t_end = time.monotonic() + 5
         while not sub_q and time.monotonic() < t_end:
             ex.spin_once(timeout_sec=0.1)
-        from tactile_iht.rosutil import joint_vector
+        from iht_ros.rosutil import joint_vector
         q_now = joint_vector(sub_q[-1])
         target = q_now.copy()
         target[3] = C.JOINT_LOWER[3] + 0.05   # open the index distal joint

@@ -18,7 +18,7 @@ from iht_bringup.graph_monitor import GraphMonitor
 from iht_bringup.sim_graph import Supervisor
 from tactile_iht import constants as C
 from tactile_iht.policy import make_test_checkpoint
-from tactile_iht.rosutil import SENSOR_QOS, joint_state_msg, tactile_cloud
+from iht_ros.rosutil import SENSOR_QOS, joint_state_msg, tactile_cloud
 from translation_policy.policy_node import PolicyNodeConfig, load_runtime
 from translation_policy.ramp import Ramp, default_checkpoint_path
 

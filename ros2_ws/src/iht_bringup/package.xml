@@ -13,10 +13,16 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>tactile_iht</exec_depend>
+  <exec_depend>iht_ros</exec_depend>
   <exec_depend>sim_bridge</exec_depend>
   <exec_depend>translation_policy</exec_depend>
   <exec_depend>reskin_driver</exec_depend>
   <exec_depend>allegro_driver</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

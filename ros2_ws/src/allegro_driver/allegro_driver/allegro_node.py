@@ -22,7 +22,7 @@ from tactile_iht import constants as C
 from tactile_iht.hw.allegro_hand import (AllegroConfig, AllegroHand, CommandError, ConfigureError, HandState,
                                          apply_realtime)
 from tactile_iht.hw.can_transport import PythonCanTransport
-from tactile_iht.rosutil import (COMMAND_QOS, SENSOR_QOS, JointOrderError, declare_config, joint_state_msg,
+from iht_ros.rosutil import (COMMAND_QOS, SENSOR_QOS, JointOrderError, declare_config, joint_state_msg,
                                  joint_vector, run_node, stamp_from_seconds)
 
 

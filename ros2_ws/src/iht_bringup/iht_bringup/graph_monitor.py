@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
 from rclpy.serialization import deserialize_message
-from tactile_iht.rosutil import COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, cloud_fields
+from iht_ros.rosutil import COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, cloud_fields
 
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
 

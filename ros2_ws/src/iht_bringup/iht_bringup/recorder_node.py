@@ -45,7 +45,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from tactile_iht.io import TOPIC_TYPES, BagWriter, qos_dict
-from tactile_iht.rosutil import declare_config, run_node
+from iht_ros.rosutil import declare_config, run_node
 
 from .graph_monitor import TOPICS as CONTRACT_TOPICS
 

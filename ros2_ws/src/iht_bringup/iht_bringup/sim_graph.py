@@ -147,7 +147,7 @@ class Supervisor:
             if sig != signal.SIGINT:
                 self.echo(f"[sim_graph] {', '.join(r.proc.name for r in live)} still running: sending {sig.name}")
             if sig == signal.SIGKILL:
-                # Before killing it: its Python stacks into its log (tactile_iht.rosutil.run_node).
+                # Before killing it: its Python stacks into its log (iht_ros.rosutil.run_node).
                 for r in live:
                     try:
                         r.popen.send_signal(signal.SIGUSR1)

@@ -22,7 +22,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import (JointOrderError, cloud_fields, declare_config, joint_vector,
+from iht_ros.rosutil import (JointOrderError, cloud_fields, declare_config, joint_vector,
                                  run_node, seconds_from_stamp)
 
 

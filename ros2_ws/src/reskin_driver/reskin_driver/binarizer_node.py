@@ -16,7 +16,7 @@ from sensor_msgs.msg import PointCloud2
 
 from tactile_iht import constants as C
 from tactile_iht.hw.allegro_hand import apply_realtime
-from tactile_iht.rosutil import SENSOR_QOS, cloud_fields, declare_config, run_node, tactile_cloud
+from iht_ros.rosutil import SENSOR_QOS, cloud_fields, declare_config, run_node, tactile_cloud
 from tactile_iht.tactile.binarizer import Binarizer, BinarizerConfig
 
 

@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 from tactile_iht import constants as C
 from tactile_iht.hw.allegro_hand import apply_realtime
 from tactile_iht.hw.reskin_device import ReskinConfig, ReskinDevice, ReskinReading, status_summary
-from tactile_iht.rosutil import SENSOR_QOS, declare_config, raw_cloud, run_node, stamp_from_seconds
+from iht_ros.rosutil import SENSOR_QOS, declare_config, raw_cloud, run_node, stamp_from_seconds
 
 
 class ReskinNode(Node):

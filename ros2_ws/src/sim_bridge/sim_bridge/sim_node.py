@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
+from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
                                  declare_config, joint_state_msg, joint_vector, raw_cloud, seconds_from_stamp,
                                  stamp_from_seconds,
                                  tactile_cloud)
@@ -282,7 +282,7 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    from tactile_iht.rosutil import run_node
+    from iht_ros.rosutil import run_node
     return run_node(SimNode, args)
 
 

@@ -26,7 +26,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
-from tactile_iht.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
+from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
                                  cloud_fields,
                                  declare_config, joint_state_msg, joint_vector, seconds_from_stamp,
                                  stamp_from_seconds)
@@ -299,7 +299,7 @@ class PolicyNode(Node):
 
 
 def main(args=None) -> int:
-    from tactile_iht.rosutil import run_node
+    from iht_ros.rosutil import run_node
     # SIGINT as a stop request, not a KeyboardInterrupt: raised inside rclpy's take_message it came
     # out as "RuntimeError: Unable to convert call argument '0'" and exit code 1 (a fresh-clone run)
     return run_node(PolicyNode, args, deferred_stop=True)

@@ -18,7 +18,7 @@ raises :class:`BagWriteError`, and :meth:`BagWriter.close` closes the file witho
 without metadata.yaml (a bag like a killed recorder's, readable up to its last complete chunk)
 and raises :class:`BagWriteError` naming the interruption. Programs that stop on a signal must
 therefore never let the signal interrupt a write: the recorder handles SIGINT / SIGTERM as a
-stop request (``tactile_iht.rosutil.run_node(..., deferred_stop=True)``).
+stop request (``iht_ros.rosutil.run_node(..., deferred_stop=True)``).
 
 Layout::
 

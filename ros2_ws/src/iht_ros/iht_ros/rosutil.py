@@ -1,8 +1,8 @@
 """ROS glue shared by the node modules: dataclass configs as ROS parameters, the contract's QoS
 profiles, message conversion for the contract's topics, and the standard ``main`` wrapper.
 
-This is the only core module that imports rclpy, and only node modules import it; importing
-``tactile_iht`` itself never loads ROS.
+It lives in its own ROS package (iht_ros) so that the core library, tactile_iht, never imports
+rclpy: training, the mismatch tool and the tests of the core run without ROS.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 from std_msgs.msg import Header
 
-from . import constants as C
+from tactile_iht import constants as C
 
 T = TypeVar("T")
 
