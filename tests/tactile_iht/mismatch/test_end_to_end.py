@@ -5,7 +5,7 @@ import pytest
 import yaml
 
 from tactile_iht.mismatch.analyze import analyze
-from tactile_iht.mismatch.overlay import apply_overlay, load_overlay
+from tactile_iht.sim.overlay import apply_overlay, load_overlay
 from tactile_iht.mismatch.report import write_report
 from tactile_iht.mismatch.synthetic import FLEX, generate
 from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model

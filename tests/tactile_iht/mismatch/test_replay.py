@@ -3,7 +3,7 @@ must also update what MuJoCo derives at compile time (inverse weights, subtree m
 candidate is simulated with the nominal object's contact softness."""
 import numpy as np
 
-from tactile_iht.mismatch.overlay import apply_overlay
+from tactile_iht.sim.overlay import apply_overlay
 from tactile_iht.mismatch.replay import EngineParams, Replayer, tool_model
 from tactile_iht.mismatch.synthetic import generate
 from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model

@@ -291,7 +291,7 @@ def check_options(a: argparse.Namespace) -> None:
     """What argparse cannot check alone, before anything starts: ValueError / FileNotFoundError
     with one line naming the option."""
     if a.overlay:
-        from tactile_iht.mismatch.overlay import load_overlay
+        from tactile_iht.sim.overlay import load_overlay
         load_overlay(a.overlay)  # a missing or malformed overlay fails here
     if a.checkpoint and not Path(a.checkpoint).is_file():
         raise FileNotFoundError(f"--checkpoint {a.checkpoint}: no such file")

@@ -194,7 +194,7 @@ class EnvConfig:
         if not (0.005 <= r.mass_range[0] <= r.mass_range[1] <= 5):
             raise ValueError(f"randomization.mass_range must be within [0.005, 5] kg, got {r.mass_range}")
         if self.overlay is not None:
-            from ..mismatch.overlay import load_overlay
+            from ..sim.overlay import load_overlay
             load_overlay(self.overlay)   # ValueError naming the file and the problem
 
     def to_dict(self) -> dict:

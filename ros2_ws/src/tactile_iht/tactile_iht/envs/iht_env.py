@@ -138,15 +138,15 @@ class IHTEnv:
 
     # ------------------------------------------------------------------------------------------
     def _load_overlay(self, path: str):
-        """Read the mismatch overlay; returns the model builder that applies it. Engine and object
+        """Read the simulator overlay (sim.overlay); returns the model builder that applies it. Engine and object
         parts go into every model (object mass / COM also into the privileged vector and the push
         forces); torque_scale is kept to compose with the PD gains drawn at every reset;
         joint_state_delay_s and backlash_rad act on the observed joint angles. The taxel effects
         are on the raw field, which this env does not model (sim_node applies them)."""
         import warnings
-        from ..mismatch.model import backlash_offset
-        from ..mismatch.overlay import (backlash_switch, backlash_vector, build_overlay_model, load_overlay,
-                                        torque_scale_vector)
+        from ..sim.overlay import (backlash_switch, backlash_vector, build_overlay_model, load_overlay,
+                                   torque_scale_vector)
+        from ..sim.sensor_effects import backlash_offset
         self._backlash_offset = backlash_offset   # bound once: it runs every control step
         ov = self.overlay = load_overlay(path)
         self._torque_scale = torque_scale_vector(ov)

@@ -17,11 +17,8 @@ from ..tactile.field_model import FieldModel
 from ..tactile.pointcloud import sample_object_cloud
 from ..tactile.skin import SkinConfig, SkinModel
 from ..transforms import wxyz_to_xyzw
+from ..sim.sensor_effects import SIGMA_XT, TAU0, backlash_offset, crosstalk_kernel  # noqa: F401 (the tool's sensor formulas)
 from .replay import EngineParams, Replayer, SimOut
-
-TAU0 = 0.002    # N*m: smoothing of the backlash side switch
-SIGMA_XT = 0.012  # m: the tool's cross-talk kernel width
-
 
 @dataclass
 class SensorParams:
@@ -46,20 +43,6 @@ class State:
 
     def copy(self) -> "State":
         return State(self.engine.copy(), self.sensor.copy())
-
-
-def crosstalk_kernel() -> np.ndarray:
-    d = np.linalg.norm(C.TAXEL_POS_PAD[:, None, :2] - C.TAXEL_POS_PAD[None, :, :2], axis=-1)
-    k = np.exp(-0.5 * (d / SIGMA_XT) ** 2)
-    np.fill_diagonal(k, 0.0)
-    return k / k.sum(1, keepdims=True)
-
-
-def backlash_offset(beta, tau, tau0: float = TAU0):
-    """Encoder reading minus link angle for a play of beta rad: the link rests on the side of the
-    gap the transmitted torque tau (N*m) pushes it to, the switch smoothed over tau0 N*m (the gap
-    is crossed while the load changes sign, not at once)."""
-    return beta * np.tanh(np.asarray(tau) / tau0)
 
 
 def play(x: np.ndarray, h: float) -> np.ndarray:

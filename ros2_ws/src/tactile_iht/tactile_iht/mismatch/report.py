@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from .analyze import Analysis
-from .overlay import overlay_from_state, save_overlay
+from ..sim.overlay import save_overlay
+from .overlay import overlay_from_state
 
 
 def to_json(a: Analysis) -> dict:

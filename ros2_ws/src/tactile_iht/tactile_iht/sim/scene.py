@@ -320,7 +320,7 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
 def build_model(cfg: SceneConfig | None = None, edit_spec=None) -> mujoco.MjModel:
     """Compile the scene (the COM offset in the spec, offset_com_in_spec) and write the PD gains
     into it. edit_spec(spec), if given, edits the MjSpec before compiling (e.g.
-    mismatch.overlay.apply_overlay_spec)."""
+    sim.overlay.apply_overlay_spec)."""
     cfg = cfg or SceneConfig()
     spec = build_spec(cfg)
     if edit_spec is not None:

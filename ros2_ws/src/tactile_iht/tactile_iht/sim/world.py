@@ -13,7 +13,7 @@ Each step reports which sensor streams are due, on the rates of the deployed har
 
 With `WorldConfig.overlay` (a mismatch overlay, docs/mismatch.md) the model carries its engine and
 object effects, and the joint samples and raw field are what the overlay's sensor reports
-(`mismatch.overlay.SensorStream`: backlash, joint-state delay, cross-talk, hysteresis, drift,
+(`sim.overlay.SensorStream`: backlash, joint-state delay, cross-talk, hysteresis, drift,
 saturation); `joint_sample()` stays the true state.
 
 Sample times lie on the physics grid, so the 78 Hz and 240 Hz streams have uneven spacing
@@ -63,7 +63,7 @@ class WorldConfig:
     friction: float = 1.0
     """Sliding friction of hand and object."""
     overlay: str | None = None
-    """Path to a mismatch overlay YAML (tactile_iht.mismatch.overlay): engine and object effects in
+    """Path to a mismatch overlay YAML (tactile_iht.sim.overlay): engine and object effects in
     the model, sensor effects on the joint states and the raw field; None = the plain simulator."""
 
     def __post_init__(self) -> None:
@@ -76,7 +76,7 @@ class WorldConfig:
             raise ValueError(f"n_points must be in [16, 20000], got {self.n_points}")
         self.scene_config().validate()
         if self.overlay is not None:
-            from ..mismatch.overlay import load_overlay
+            from .overlay import load_overlay
             load_overlay(self.overlay)   # ValueError naming the file and the problem
 
     def scene_config(self) -> SceneConfig:
@@ -140,7 +140,7 @@ class World:
         self.cfg = cfg or WorldConfig()
         self.overlay = self.sensor = None
         if self.cfg.overlay is not None:
-            from ..mismatch.overlay import SensorStream, build_overlay_model, load_overlay
+            from .overlay import SensorStream, build_overlay_model, load_overlay
             self.overlay = load_overlay(self.cfg.overlay)
             self.model = build_overlay_model(self.cfg.scene_config(), self.overlay)
             self.sensor = SensorStream(self.overlay)

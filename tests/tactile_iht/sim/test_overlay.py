@@ -6,8 +6,9 @@ import pytest
 import yaml
 
 from tactile_iht import constants as C
-from tactile_iht.mismatch.model import crosstalk_kernel, play
-from tactile_iht.mismatch.overlay import SensorStream, apply_overlay, build_overlay_model, load_overlay
+from tactile_iht.mismatch.model import play
+from tactile_iht.sim.overlay import SensorStream, apply_overlay, build_overlay_model, load_overlay
+from tactile_iht.sim.sensor_effects import crosstalk_kernel
 from tactile_iht.sim.objects import get_object
 from tactile_iht.sim.scene import SceneConfig, SceneIndex, build_model
 
