@@ -23,6 +23,7 @@ setup(
     entry_points={
         "console_scripts": [
             "sim_node = sim_bridge.sim_node:main",
+            "wire_world_node = sim_bridge.wire_world_node:main",
         ],
     },
 )

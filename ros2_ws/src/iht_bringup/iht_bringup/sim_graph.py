@@ -31,6 +31,12 @@ with --record, the bag holds what the recorder wrote: a bag whose metadata.yaml,
 indexes, records and the recorder's closing line disagree on the message counts
 (tactile_iht.io.verify_bag) is an ERROR line and exit code 1, as is a start or a pose stream the
 supervisor cannot vouch for.
+
+--wire runs the robot's graph instead (graph.hardware_graph: reskin_node, binarizer_node,
+allegro_node with its 300 Hz PD over CAN, policy_node; + recorder, viewer) against the same world
+at the wire level (sim_bridge wire_world_node: the Allegro V4 emulator on python-can
+udp_multicast, the ReSkin board on a pty, motion capture on /object/pose), inside a private
+network namespace (wire_graph). Wall time; the world is held until ~/start (wire_world_node).
 """
 from __future__ import annotations
 
@@ -50,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from .graph import NodeProc, dds_env, sim_graph, utc_stamp
+from . import wire_graph
 
 STARTUP_TIMEOUT_S = 90.0
 MAX_POSE_GAP_S = 0.05   # one control step: a longer gap in the poses means they were lost, not late
@@ -262,6 +269,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-loopback-dds", dest="loopback_dds", action="store_false",
                     help="do not load the loopback-only Fast DDS profile (iht_bringup/config/fastdds_loopback.xml): "
                          "the graph's DDS sockets then listen on every interface (discovery stays LOCALHOST)")
+    w = ap.add_argument_group("wire level (--wire): the robot's graph against the simulated devices")
+    w.add_argument("--wire", action="store_true",
+                   help="run graph.hardware_graph (reskin_node, binarizer_node, allegro_node, policy_node) against "
+                        "wire_world_node (CAN + serial emulators of the same world), in a private network namespace")
+    w.add_argument("--can-interface", choices=("udp_multicast", "socketcan"), default="udp_multicast",
+                   help="python-can interface of the emulated hand and allegro_node")
+    w.add_argument("--can-channel", default="239.74.163.2", help="multicast group (udp_multicast) or CAN interface name")
+    w.add_argument("--can-port", type=int, default=43113, help="udp_multicast port")
+    w.add_argument("--reskin-link", default="", help="path of the emulated board's serial link (reskin_node's port); "
+                                                       "default <out>/reskin0")
+    w.add_argument("--fault", action="append", default=[], metavar="DEVICE:KIND@T:ARG",
+                   help="a device fault T s after the physics starts: reskin:unplug@8:1, can:stall@12:0.2, "
+                        "can:foreign@16:0 (tactile_iht.hw.wire_world)")
     ap.add_argument("--stop-timeout", type=_positive("s"), default=10.0, help="seconds from SIGINT to SIGTERM")
     ap.add_argument("--startup-timeout", type=_positive("s"), default=STARTUP_TIMEOUT_S,
                     help="wall seconds for the listeners to receive the simulation, and again for the policy to start acting")
@@ -270,10 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
     extra = parse_overrides(a.param)
-    known = {"sim_node", "binarizer_node", "policy_node", "recorder_node", "viewer_node"}
+    wire = getattr(a, "wire", False)
+    known = set(wire_graph.WIRE_NODES) if wire else {"sim_node", "binarizer_node", "policy_node", "recorder_node", "viewer_node"}
     bad = sorted(set(extra) - known)
     if bad:
-        raise ValueError(f"--param names unknown node(s) {bad}; nodes of the sim graph: {sorted(known)}")
+        raise ValueError(f"--param names unknown node(s) {bad}; nodes of the {'wire' if wire else 'sim'} graph: {sorted(known)}")
+    if wire:
+        return wire_graph.make_wire_graph(a, out, extra, f"object={a.object},tilt_deg={a.tilt:g},seed={a.seed},mode=wire")
     sim = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed), "start_on_request": True,
            "real_time_factor": 0.0 if a.fast else float(a.real_time_factor), **({"lockstep": True} if a.fast else {}),
            **({"overlay": str(Path(a.overlay).resolve())} if a.overlay else {}),
@@ -290,6 +313,14 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
 def check_options(a: argparse.Namespace) -> None:
     """What argparse cannot check alone, before anything starts: ValueError / FileNotFoundError
     with one line naming the option."""
+    if a.wire:
+        if a.fast:
+            raise ValueError("--fast: the wire level runs in real time only (the drivers keep wall time)")
+        wire_graph.check_wire_options(a)
+        from tactile_iht.hw.wire_world import parse_faults
+        parse_faults(a.fault)
+    elif a.fault:
+        raise ValueError("--fault needs --wire (device faults happen at the wire level)")
     if a.overlay:
         from tactile_iht.sim.overlay import load_overlay
         load_overlay(a.overlay)  # a missing or malformed overlay fails here
@@ -379,25 +410,26 @@ def wait_for_listeners(sup: Supervisor, monitor, a: argparse.Namespace, timeout_
         time.sleep(0.05)
 
 
-def start_simulation(sup: Supervisor, monitor, timeout_s: float) -> None:
-    """Call sim_node's ~/start (std_srvs/Trigger): its time starts from 0."""
+def start_simulation(sup: Supervisor, monitor, timeout_s: float, world: str = "sim_node") -> None:
+    """Call the world's ~/start (std_srvs/Trigger): sim_node's time starts from 0; wire_world_node
+    powers the hand on (its physics starts at the driver's first torque frame)."""
     from std_srvs.srv import Trigger
-    client = monitor.node.create_client(Trigger, "/sim_node/start")
+    client = monitor.node.create_client(Trigger, f"/{world}/start")
     try:
         t_end = time.monotonic() + timeout_s
         while not client.service_is_ready():
             sup.check()
             if time.monotonic() > t_end:
-                raise GraphCrashed(f"sim_node's ~/start service did not appear within {timeout_s:g} s")
+                raise GraphCrashed(f"{world}'s ~/start service did not appear within {timeout_s:g} s")
             time.sleep(0.05)
         future = client.call_async(Trigger.Request())   # answered through the monitor's executor thread
         while not future.done():
             sup.check()
             if time.monotonic() > t_end:
-                raise GraphCrashed(f"sim_node did not answer ~/start within {timeout_s:g} s")
+                raise GraphCrashed(f"{world} did not answer ~/start within {timeout_s:g} s")
             time.sleep(0.02)
         if not future.result().success:
-            raise GraphCrashed(f"sim_node refused ~/start: {future.result().message}")
+            raise GraphCrashed(f"{world} refused ~/start: {future.result().message}")
     finally:
         monitor.node.destroy_client(client)
 
@@ -423,8 +455,9 @@ def run(a: argparse.Namespace, echo=print) -> int:
         t_up = time.monotonic()
         sup.start()
         wait_for_listeners(sup, monitor, a, a.startup_timeout)
-        start_simulation(sup, monitor, a.startup_timeout)
-        echo(f"[sim_graph] every listener hears sim_node and policy_node: simulation started "
+        world = wire_graph.WORLD if a.wire else "sim_node"
+        start_simulation(sup, monitor, a.startup_timeout, world)
+        echo(f"[sim_graph] every listener hears {world} and policy_node: simulation started "
              f"({time.monotonic() - t_up:.1f} s after the processes)")
         t_wall0 = t_policy0 = time.monotonic()
         while True:
@@ -489,7 +522,7 @@ def run(a: argparse.Namespace, echo=print) -> int:
         elif summary.get("pose_error"):
             errors.append(summary["pose_error"])
             echo(f"[sim_graph] ERROR: {summary['pose_error']}")
-    summary.update(exit_codes=codes, reason=reason, object=a.object, tilt_deg=a.tilt, mode=a.mode, out=str(out))
+    summary.update(exit_codes=codes, reason=reason, object=a.object, tilt_deg=a.tilt, mode="wire" if a.wire else a.mode, out=str(out))
     pm = summary.get("policy_metrics")
     if pm:
         echo(f"[sim_graph] object displacement along the translation axis (world +y): "
@@ -647,6 +680,9 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as e:   # argparse: --help (0) or one error line naming the option (2)
         return int(e.code or 0)
     try:
+        if a.wire and not wire_graph.in_netns():
+            check_options(a)   # refused here, before the namespace exists
+            return wire_graph.reexec_in_netns(list(sys.argv[1:] if argv is None else argv))
         return run(a)
     except (ValueError, FileNotFoundError) as e:
         print(f"[sim_graph] error: {e}", file=sys.stderr, flush=True)

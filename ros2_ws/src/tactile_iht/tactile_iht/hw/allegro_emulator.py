@@ -5,6 +5,8 @@ in real time. Plain Python, no ROS.
 
 The scene's 16 position actuators are turned into motors (gain 1, no bias, control = torque in
 N*m = pwm_to_torque(PWM)), so the driver's PD is the only controller. System OFF = zero torque.
+The plant is pluggable: `BareHand` (hand only, the default) or the full world with object, skin
+and motion capture (`hw.wire_world.WirePlant`, the same `sim.world.World` as sim_node's).
 
     python -m tactile_iht.hw.allegro_emulator --interface udp_multicast --channel 239.74.163.2 \
         --port 43114 --fault stall@3:0.05 --log /tmp/emu.json
@@ -36,23 +38,53 @@ from .faults import parse_fault
 FAULTS = ("stall", "unplug", "drop_finger", "error_frames", "foreign", "overtemp", "status", "garbage", "no_info")
 
 
-class AllegroEmulator:
-    def __init__(self, transport: CanTransport, scene: SceneConfig | None = None, device_id: int = 0,
-                 serial: str = "EMU00001", hardware_version: int = 0x0402, firmware_version: int = 0x0406,
-                 temperature_c: float = 35.0, hand_q: np.ndarray | None = None) -> None:
-        self.bus = transport
-        self.dev = device_id
+class BareHand:
+    """The emulator's default plant: the hand of `sim.scene.build_model` without object or skin,
+    its 16 position actuators turned into motors (gain 1, no bias, control = torque in N*m), so
+    the driver's PD is the only controller. hw.wire_world plugs in the full world instead."""
+
+    def __init__(self, scene: SceneConfig | None = None, hand_q: np.ndarray | None = None) -> None:
         self.model = build_model(scene or SceneConfig(object="none", timestep=0.002))
         self.data = mujoco.MjData(self.model)
         self.idx = SceneIndex.of(self.model)
+        self.dt = float(self.model.opt.timestep)
         reset_data(self.model, self.data, hand_q)
         a = self.idx.act_hand
-        # Motors instead of position servos: force = ctrl (N*m), no joint-target feedback.
         self.model.actuator_gainprm[a, 0] = 1.0
         self.model.actuator_biasprm[a, :3] = 0.0
         self.model.actuator_ctrllimited[a] = 0
         self.model.actuator_forcerange[a] = np.column_stack([-np.full(16, 5.0), np.full(16, 5.0)])
         self.data.ctrl[a] = 0.0
+
+    def q(self) -> np.ndarray:
+        """Joint positions (16,) rad, CAN order."""
+        return self.data.qpos[self.idx.qpos_hand].copy()
+
+    def step(self, tau: np.ndarray) -> None:
+        """One physics step of `dt` with joint torques tau (16,) N*m."""
+        self.data.ctrl[self.idx.act_hand] = tau
+        mujoco.mj_step(self.model, self.data)
+
+
+class AllegroEmulator:
+    """The V4 protocol on `transport` in front of a plant (anything with dt, q() and step(tau):
+    BareHand by default). The plant is stepped in real time by the emulator's sim thread, called
+    with the lock held; while `hold` is set it is not stepped (time stands still, the hand still
+    answers and reports its frozen positions)."""
+
+    def __init__(self, transport: CanTransport, scene: SceneConfig | None = None, device_id: int = 0,
+                 serial: str = "EMU00001", hardware_version: int = 0x0402, firmware_version: int = 0x0406,
+                 temperature_c: float = 35.0, hand_q: np.ndarray | None = None, plant=None) -> None:
+        self.bus = transport
+        self.dev = device_id
+        self.plant = plant if plant is not None else BareHand(scene, hand_q)
+        self.hold = threading.Event()
+        """Set: the plant is not stepped (the wire world's start-up hold)."""
+        self.release_hold_on_torque = False
+        """True: the first torque frame received while System ON clears `hold` (and calls on_release)."""
+        self.on_release = None
+        self.steps = 0
+        """Physics steps taken (real-time factor = steps * dt / wall time)."""
         self.info = P.HandInfo(hardware_version, firmware_version, 0, int(temperature_c), 0x00)
         self.serial = serial
         self.joint_temps = np.full(16, temperature_c)
@@ -91,7 +123,7 @@ class AllegroEmulator:
 
     def q(self) -> np.ndarray:
         with self._lock:
-            return self.data.qpos[self.idx.qpos_hand].copy()
+            return self.plant.q()
 
     def inject(self, kind: str, arg: float = 0.0) -> None:
         if kind not in FAULTS:
@@ -189,11 +221,16 @@ class AllegroEmulator:
                 with self._lock:
                     self.pwm[4 * f:4 * f + 4] = pwm
                 self.torque_frames += 1
+                if self.release_hold_on_torque and self.system_on and self.hold.is_set():
+                    self.hold.clear()
+                    self.events.append((now, "hold_released", None))
+                    if self.on_release is not None:
+                        self.on_release()
                 if f == 3:
                     self.events.append((now, "torque", self.pwm.tolist()))
 
     def _sim_loop(self) -> None:
-        dt = float(self.model.opt.timestep)
+        dt = float(self.plant.dt)
         t_sim = time.monotonic()
         next_pos = next_temp = t_sim
         sched = sorted(self.schedule)
@@ -205,15 +242,16 @@ class AllegroEmulator:
                 # full collection from pausing the "firmware" for ~20 ms (it did, ~20 s into a run).
                 gc.freeze()
                 next_freeze = now + 1.0
-            while sched and now - self.t0 >= sched[0][0]:
+            while sched and not self.hold.is_set() and now - self.t0 >= sched[0][0]:
                 _, kind, arg = sched.pop(0)
                 self.inject(kind, arg)
             n = 0
             while t_sim <= now and n < 5:      # physics catches up with the wall clock ...
-                with self._lock:
-                    tau = pwm_to_torque(self.pwm) if self.system_on else np.zeros(16)
-                    self.data.ctrl[self.idx.act_hand] = tau
-                    mujoco.mj_step(self.model, self.data)
+                if not self.hold.is_set():
+                    with self._lock:
+                        tau = pwm_to_torque(self.pwm) if self.system_on else np.zeros(16)
+                        self.plant.step(tau)
+                        self.steps += 1
                 t_sim += dt
                 n += 1
             if now - t_sim > 0.05:              # ... but a starved emulator runs slow rather than

@@ -96,6 +96,7 @@ class ReskinEmulator:
         self.write_log: list[tuple[int, float]] = []   # (frame index, time.time() after write)
         self.log_writes = False
         self.schedule: list[tuple[float, str, float]] = []
+        self._sched: list[tuple[float, str, float]] = []
 
     @property
     def port(self) -> str:
@@ -145,11 +146,16 @@ class ReskinEmulator:
             with self._lock:
                 self._pending.append((kind, arg))
 
-    def start(self) -> "ReskinEmulator":
+    def start(self, clocked: bool = True) -> "ReskinEmulator":
+        """Plug in and start writing. clocked=True: the emulator's own thread writes a frame every
+        1/rate_hz s; False: the caller writes each frame with `emit` (hw.wire_world does, on the
+        world's 78 Hz sample grid, so every frame is one sample of the simulated skin)."""
         self.plug()
         self.t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name="reskin_emulator", daemon=True)
-        self._thread.start()
+        self._sched = sorted(self.schedule)
+        if clocked:
+            self._thread = threading.Thread(target=self._run, name="reskin_emulator", daemon=True)
+            self._thread.start()
         return self
 
     def stop(self) -> None:
@@ -181,38 +187,41 @@ class ReskinEmulator:
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
         k = 0
-        sched = sorted(self.schedule)
         while not self._stop.is_set():
             deadline = self.t0 + k * period
             delay = deadline - time.monotonic()
             if delay > 0:
                 self._wait(delay)
-            now = time.monotonic()
-            while sched and now - self.t0 >= sched[0][0]:
-                _, kind, arg = sched.pop(0)
-                self.inject(kind, arg)
             k += 1
-            if now < self._stall_until or self._master < 0:
-                continue
-            frame = self._frame(now - self.t0)
-            with self._lock:
-                pending, self._pending = self._pending, []
-            repeat = 1
-            for kind, arg in pending:
-                if kind == "garbage":
-                    self._write(self.rng.integers(0, 256, int(arg), dtype=np.uint8).tobytes())
-                elif kind == "drop":
-                    cut = max(1, min(int(arg), len(frame) - 1))
-                    frame = frame[:len(frame) // 2] + frame[len(frame) // 2 + cut:]
-                elif kind == "duplicate":
-                    repeat += max(1, int(arg))
-                elif kind == "nan":
-                    frame = self._nan_frame(now - self.t0)
-            for _ in range(repeat):
-                self._write(frame)
-                self.frames_written += 1
-                if self.log_writes:
-                    self.write_log.append((self.frames_written, time.time()))
+            self.emit(time.monotonic())
+
+    def emit(self, now: float) -> None:
+        """Write the frame due at monotonic time `now` (faults of the schedule applied first)."""
+        sched = self._sched
+        while sched and now - self.t0 >= sched[0][0]:
+            _, kind, arg = sched.pop(0)
+            self.inject(kind, arg)
+        if now < self._stall_until or self._master < 0:
+            return
+        frame = self._frame(now - self.t0)
+        with self._lock:
+            pending, self._pending = self._pending, []
+        repeat = 1
+        for kind, arg in pending:
+            if kind == "garbage":
+                self._write(self.rng.integers(0, 256, int(arg), dtype=np.uint8).tobytes())
+            elif kind == "drop":
+                cut = max(1, min(int(arg), len(frame) - 1))
+                frame = frame[:len(frame) // 2] + frame[len(frame) // 2 + cut:]
+            elif kind == "duplicate":
+                repeat += max(1, int(arg))
+            elif kind == "nan":
+                frame = self._nan_frame(now - self.t0)
+        for _ in range(repeat):
+            self._write(frame)
+            self.frames_written += 1
+            if self.log_writes:
+                self.write_log.append((self.frames_written, time.time()))
 
     def _wait(self, delay: float) -> None:
         """Sleep `delay` s; with open_midline, answer each host open (its input flush) at once

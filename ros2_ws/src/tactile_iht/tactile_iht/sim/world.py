@@ -36,6 +36,8 @@ from .scene import SceneConfig, SceneIndex, build_model, reset_data
 
 TACTILE_MODES = ("tactile", "raw")
 INITIAL_GRASPS = ("scripted", "none")
+ACTUATIONS = ("position", "torque")
+MOTOR_FORCE_LIMIT_NM = 5.0   # torque mode: the motors' own range (the driver's clamps are far inside it)
 
 
 @dataclass
@@ -65,6 +67,13 @@ class WorldConfig:
     overlay: str | None = None
     """Path to a mismatch overlay YAML (tactile_iht.sim.overlay): engine and object effects in
     the model, sensor effects on the joint states and the raw field; None = the plain simulator."""
+    actuation: str = "position"
+    """'position': the joint PD runs inside each physics step (sim_node; `set_target`); 'torque':
+    the 16 actuators are motors driven by `set_torque` (N*m) and the PD runs outside, in the
+    driver (the wire-level world, hw.wire_world). The initial grasp uses the PD either way."""
+    field_baseline: bool = False
+    """Raw mode: the field includes each chip's baseline, as the board reports it (the ReSkin
+    emulator); False: baseline removed, as /reskin/raw carries it (sim_node)."""
 
     def __post_init__(self) -> None:
         get_object(self.object)  # unknown names raise ValueError listing the allowed ones
@@ -72,6 +81,8 @@ class WorldConfig:
             raise ValueError(f"tactile_mode must be one of {TACTILE_MODES}, got {self.tactile_mode!r}")
         if self.initial_grasp not in INITIAL_GRASPS:
             raise ValueError(f"initial_grasp must be one of {INITIAL_GRASPS}, got {self.initial_grasp!r}")
+        if self.actuation not in ACTUATIONS:
+            raise ValueError(f"actuation must be one of {ACTUATIONS}, got {self.actuation!r}")
         if not (16 <= int(self.n_points) <= 20000):
             raise ValueError(f"n_points must be in [16, 20000], got {self.n_points}")
         self.scene_config().validate()
@@ -149,6 +160,9 @@ class World:
         self.data = mujoco.MjData(self.model)
         self.idx = SceneIndex.of(self.model)
         self.dt = float(self.model.opt.timestep)
+        a = self.idx.act_hand   # the PD actuator parameters, restored for the grasp in torque mode
+        self._pd_params = (self.model.actuator_gainprm[a].copy(), self.model.actuator_biasprm[a].copy(),
+                           self.model.actuator_forcerange[a].copy(), self.model.actuator_ctrllimited[a].copy())
         cloud = sample_object_cloud(self.model, int(self.cfg.n_points), seed=self.cfg.seed)
         self.skin = SkinModel(cloud.points[None], np.array([cloud.area]), SkinConfig(modality="s3_axis"),
                               seed=self.cfg.seed)
@@ -183,11 +197,14 @@ class World:
         self.skin.resample_noise()
         if self.field is not None:
             self.field.reset(s)
+        self._set_actuation("position")
         if self.cfg.initial_grasp == "scripted":
             self.grasp = scripted_grasp(self.model, self.data)
         else:
             reset_data(self.model, self.data)
             self.grasp = None
+        if self.cfg.actuation == "torque":
+            self._set_actuation("torque")   # the grasp's state, now limp until set_torque
         self.data.time = 0.0
         self.n_step = 0
         if self.sensor is not None:   # the delayed joint stream starts from the state at t = 0
@@ -199,9 +216,36 @@ class World:
         self._last_obj_pos = self.data.xpos[b].copy()
         self._last_obj_quat = self.data.xquat[b].copy()
 
+    def _set_actuation(self, kind: str) -> None:
+        """'position': the PD actuators of the scene (pd.actuator_params); 'torque': motors, force =
+        ctrl in N*m (gain 1, no bias), zero torque until set_torque."""
+        a, m = self.idx.act_hand, self.model
+        gain, bias, frange, limited = self._pd_params
+        if kind == "position":
+            m.actuator_gainprm[a], m.actuator_biasprm[a] = gain, bias
+            m.actuator_forcerange[a], m.actuator_ctrllimited[a] = frange, limited
+        else:
+            m.actuator_gainprm[a, 0] = 1.0
+            m.actuator_biasprm[a, :3] = 0.0
+            m.actuator_ctrllimited[a] = 0
+            m.actuator_forcerange[a] = np.column_stack([np.full(C.NUM_JOINTS, -MOTOR_FORCE_LIMIT_NM),
+                                                        np.full(C.NUM_JOINTS, MOTOR_FORCE_LIMIT_NM)])
+            self.data.ctrl[a] = 0.0
+
+    def set_torque(self, tau: np.ndarray) -> None:
+        """Torque mode: joint torques (16,) N*m, CAN order, applied from the next step on."""
+        if self.cfg.actuation != "torque":
+            raise RuntimeError("set_torque needs WorldConfig.actuation='torque' (position mode runs its own PD)")
+        tau = np.asarray(tau, dtype=np.float64)
+        if tau.shape != (C.NUM_JOINTS,) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"joint torque must be {C.NUM_JOINTS} finite values, got {tau.tolist()}")
+        self.data.ctrl[self.idx.act_hand] = tau
+
     def set_target(self, q_target: np.ndarray) -> None:
         """Joint position targets (16,) rad, CAN order; clipped to the joint limits (as the driver
         does). Non-finite targets raise ValueError and leave the previous targets in place."""
+        if self.cfg.actuation != "position":
+            raise RuntimeError("set_target needs WorldConfig.actuation='position' (torque mode: set_torque)")
         q = np.asarray(q_target, dtype=np.float64)
         if q.shape != (C.NUM_JOINTS,):
             raise ValueError(f"joint target must have shape ({C.NUM_JOINTS},), got {q.shape}")
@@ -249,7 +293,8 @@ class World:
         clean = threshold(cont, self.skin.cfg.eps)
         sample = TactileSample(t, cont, clean, clean)
         if self.field is not None:
-            sample.field, sample.temperature = self.field.sample(cont.astype(np.float64))
+            sample.field, sample.temperature = self.field.sample(cont.astype(np.float64),
+                                                                 with_baseline=self.cfg.field_baseline)
         elif self.cfg.tactile_noise:
             sample.signs = add_flip_noise(clean, "s3_axis", self.skin.cfg.flip_prob, self.skin.rng)
         return sample

@@ -1,0 +1,97 @@
+"""`sim_graph --wire`: the robot's graph (graph.hardware_graph: reskin_node, binarizer_node,
+allegro_node, policy_node, + recorder, viewer) against the simulated world at the wire level
+(sim_bridge wire_world_node: the Allegro V4 on CAN, the ReSkin board on a pty, motion capture).
+
+CAN across processes is python-can udp_multicast, so the supervisor re-executes itself inside a
+private network namespace (`unshare -n`, lo up with multicast and a 224.0.0.0/4 route, as
+benchmarks/drivers_pd_loop.py does): no frame leaves it, and DDS runs on lo inside it.
+No rclpy here.
+"""
+from __future__ import annotations
+
+import ipaddress
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from .graph import NodeProc, hardware_graph
+
+NETNS_FLAG = "IHT_SIM_GRAPH_IN_NETNS"
+NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+WIRE_NODES = ("wire_world_node", "reskin_node", "binarizer_node", "allegro_node", "policy_node",
+              "recorder_node", "viewer_node")
+WORLD = "wire_world_node"
+
+
+def check_wire_options(a) -> None:
+    """The wires, before anything starts: ValueError naming the option."""
+    if a.can_interface == "udp_multicast":
+        try:
+            ok = ipaddress.ip_address(a.can_channel).is_multicast
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ValueError(f"--can-channel {a.can_channel!r}: not a multicast group address (udp_multicast)")
+    elif not os.path.exists(f"/sys/class/net/{a.can_channel}"):
+        raise ValueError(f"--can-channel {a.can_channel!r}: no such CAN interface ({a.can_interface}; "
+                         "inside the graph's private network namespace only lo exists)")
+    if a.reskin_link:
+        d = Path(a.reskin_link).resolve().parent
+        if not d.is_dir():
+            raise ValueError(f"--reskin-link {a.reskin_link}: the folder {d} does not exist")
+        if os.path.exists(a.reskin_link) and not os.path.islink(a.reskin_link):
+            raise ValueError(f"--reskin-link {a.reskin_link}: exists and is not a symlink (not replaced)")
+    if shutil.which("unshare") is None and os.environ.get(NETNS_FLAG) != "1":
+        raise ValueError("--wire needs `unshare -n` (util-linux, root) for cross-process virtual CAN")
+
+
+def make_wire_graph(a, out: Path, extra: dict[str, dict], labels: str) -> list[NodeProc]:
+    """wire_world_node, then the hardware graph with the wires pointed at it (the only overrides
+    of the robot's parameters: the CAN bus, the serial port)."""
+    link = str(Path(a.reskin_link).resolve()) if a.reskin_link else str((out / "reskin0").resolve())
+    can = {"can_interface": a.can_interface, "can_channel": a.can_channel,
+           **({"can_udp_port": int(a.can_port)} if a.can_interface == "udp_multicast" else {})}
+    world = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed), "reskin_link": link, **can,
+             **({"faults": list(a.fault)} if a.fault else {}),
+             **({"overlay": str(Path(a.overlay).resolve())} if a.overlay else {}), **extra.get(WORLD, {})}
+    policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}), **extra.get("policy_node", {})}
+    recorder = {"output": str(out / "bag"), "labels": labels, **extra.get("recorder_node", {})}
+    viewer = {"rrd_path": str(out / "viewer.rrd"), "scene_object": a.object, **extra.get("viewer_node", {})}
+    procs = hardware_graph(record=a.record, viewer=a.viewer, policy=policy, recorder=recorder,
+                           reskin={"port": link, **extra.get("reskin_node", {})},
+                           allegro={**can, **extra.get("allegro_node", {})}, viewer_params=viewer)
+    for p in procs:
+        if p.name == "binarizer_node":
+            p.overrides.update(extra.get("binarizer_node", {}))
+    return [NodeProc(WORLD, "sim_bridge", WORLD, [("sim_bridge", f"{WORLD}.yaml")], world)] + procs
+
+
+def in_netns() -> bool:
+    return os.environ.get(NETNS_FLAG) == "1"
+
+
+def reexec_in_netns(argv: list[str]) -> int:
+    """Run `python -m iht_bringup.sim_graph argv` inside a new network namespace; forward SIGINT
+    and SIGTERM to it and return its exit code."""
+    cmd = f"{NETNS_SETUP} && exec " + " ".join(_quote(x) for x in [sys.executable, "-m", "iht_bringup.sim_graph", *argv])
+    env = dict(os.environ, **{NETNS_FLAG: "1"})
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    child = subprocess.Popen(["unshare", "-n", "bash", "-c", cmd], env=env)
+    old = {s: signal.signal(s, lambda sig, _f: child.send_signal(sig)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while True:
+            try:
+                return child.wait()
+            except KeyboardInterrupt:
+                child.send_signal(signal.SIGINT)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _quote(x: str) -> str:
+    import shlex
+    return shlex.quote(x)
