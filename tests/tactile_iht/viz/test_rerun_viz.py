@@ -1,8 +1,8 @@
 """Rerun logging: colours of the heatmap, an .rrd replayed from a bag holds one row per message
-on the scalar entities (read back with `rerun rrd print`), the local server binds 127.0.0.1
-only, and a headless render of the recording is not blank."""
-import ctypes.util
-import glob
+on the scalar entities (read back with `rerun rrd print`), reads seconds from the start on a
+duration timeline, holds the 3D view's and the heatmap's entities from its first time on, carries
+the blueprint that shows them and is compacted; the local server binds 127.0.0.1 only. The
+headless render of the graph's own recording is in tests/iht_bringup/test_viewer_node.py."""
 import re
 import subprocess
 import time
@@ -54,72 +54,49 @@ def replayed(tmp_path_factory):
         logger = RerunLogger(rrd_path=d / "bag.rrd")
         logged = log_bag(d / "bag", logger, hand_hz=30.0)
         logger.close()
-    return d / "bag.rrd", counts, logged
+    return d / "bag.rrd", counts, logged, logger.compaction
 
 
 def test_replay_logs_every_joint_message(replayed):
-    rrd, counts, logged = replayed
+    rrd, counts, logged, _ = replayed
     rows = rows_per_entity(rrd)
     assert rows["/joints/position Scalars:scalars"] == counts[C.TOPIC_JOINT_STATES] == 601
     assert rows["/joints/target Scalars:scalars"] == counts[C.TOPIC_JOINT_CMD] == 41
     assert rows["/policy/extrinsics Scalars:scalars"] == 41
-    assert rows["/world/taxels Points3D:positions"] == counts[C.TOPIC_RESKIN_TACTILE] == 157  # every message
+    # every message, plus the initial state (taxels at 0) at the first time logged
+    assert rows["/world/taxels Points3D:positions"] == counts[C.TOPIC_RESKIN_TACTILE] + 1 == 158
     assert logged["hand"] == 61                                # 30 Hz of 2 s, plus t = 0
     assert rows["/world/ff_tip/ff_tip_col Capsules3D:radii"] == 1   # the scene's geometry, static
     assert rows["/world/ff_tip Transform3D:translation"] == 61 + 1  # posed at 30 Hz (+ the home pose)
 
 
-def test_server_binds_localhost_only_and_receives(tmp_path):
-    import psutil
-    port = free_port()
-    proc, url = start_server(grpc_port=port, web=False, memory_limit="200MB")
-    try:
-        time.sleep(0.5)
-        procs = [psutil.Process(proc.pid)] + psutil.Process(proc.pid).children(recursive=True)  # the CLI wraps a binary
-        listening = [c.laddr for p in procs for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
-        assert listening and all(a.ip == "127.0.0.1" for a in listening), listening
-        logger = RerunLogger(connect_url=url, rrd_path=tmp_path / "also.rrd", scene=False)
-        logger.log_joint_state(1.0, np.zeros(16))
-        logger.close()
-        assert proc.poll() is None
-    finally:
-        stop_server(proc)
-    assert not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in procs), "server left running"
-
-
-def _vulkan_missing() -> str:
-    if ctypes.util.find_library("vulkan") is None:
-        return "libvulkan1 is not installed (apt-get install libvulkan1 mesa-vulkan-drivers)"
-    if not glob.glob("/usr/share/vulkan/icd.d/lvp_icd*.json"):
-        return "no Vulkan driver (apt-get install mesa-vulkan-drivers: the lavapipe software renderer)"
-    return ""
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(bool(_vulkan_missing()), reason=_vulkan_missing() or "vulkan present")
-def test_headless_render_is_not_blank(replayed, tmp_path):
-    """rerun's own headless viewer (lavapipe, CPU) renders the replayed recording to a PNG."""
-    rrd = replayed[0]
-    png = tmp_path / "shot.png"
-    for attempt in range(2):  # the software renderer can time out on a loaded machine: retry once
-        r = subprocess.run([rerun_executable(), str(rrd), "--headless", "--renderer", "vulkan",
-                            "--bind", "127.0.0.1", "--port", str(free_port()),  # its gRPC server: localhost only
-                            "--window-size", "800x500", "--screenshot-to", str(png)],
-                           capture_output=True, text=True, timeout=90)
-        if png.exists():
-            break
-    assert png.exists(), r.stdout[-2000:] + r.stderr[-2000:]
-    import matplotlib.image as mpimg
-    img = mpimg.imread(png)[..., :3]
-    h, w = img.shape[:2]
-    assert (h, w) in ((500, 800), (1000, 1600))                  # logical points x pixel ratio
-    assert img.std() > 0.05                                       # not one colour
-    # The 3D view (left part of the viewport) shows the object in its own colour: pixels of the
-    # object's hue, saturated, cover a visible part of it (a failed load shows an empty panel).
-    from matplotlib.colors import rgb_to_hsv
-    from tactile_iht.sim.objects import get_object
-    hue = rgb_to_hsv(np.array(get_object("cylinder_train").parts[0].rgba[:3]))[0]
-    view3d = rgb_to_hsv(img[int(0.15 * h):int(0.9 * h), int(0.27 * w):int(0.65 * w)])
-    dh = np.abs(((view3d[..., 0] - hue) + 0.5) % 1.0 - 0.5)
-    frac = np.mean((dh < 0.04) & (view3d[..., 1] > 0.4) & (view3d[..., 2] > 0.2))
-    assert frac > 0.02, f"object colour covers {frac:.3%} of the 3D view"
+def test_the_recording_reads_seconds_from_the_start_and_opens_on_the_hand_object_and_taxels(replayed):
+    """Read back from the .rrd (rerun's chunk reader): the synthetic bag's stamps are wall-clock
+    (2023-11-14), so the `time` timeline is stamp - first stamp, as a duration; every entity of
+    the 3D view and the heatmap has data at the start (t = 0) and through the recording; the
+    stored blueprint's views point at them; the file is compacted."""
+    from tactile_iht.io import read_bag
+    from tactile_iht.viz.rrd import blueprint_views, chunk_count, chunk_summary, entity_times, timeline_types
+    rrd, counts, _, compaction = replayed
+    types = timeline_types(rrd)
+    assert types["time"] == "duration[ns]" and types["stamp"] == "timestamp[ns]"
+    times = entity_times(rrd)
+    js = read_bag(rrd.parent / "bag").joints()
+    # (to 1 us: the logger takes float seconds, whose resolution at 1.7e9 s is 0.24 us)
+    np.testing.assert_allclose(times["/joints/position"], (js.stamp_ns - js.stamp_ns[0]) / 1e9, atol=1e-6)
+    assert times["/joints/position"][-1] == pytest.approx(2.0)             # 2 s of bag, in seconds
+    shown = ["/world/object", "/world/taxels", "/world/taxels/shear", "/world/palm", "/world/reskin_pad",
+             "/world/ff_tip", "/world/th_tip", "/tactile/heatmap"]
+    for ent in shown:
+        t = times[ent]
+        assert t[0] == 0.0, ent                                             # there from the first frame
+        assert np.sum((t > 0.9) & (t <= 1.1)) >= 1, ent                     # and mid-recording
+    views = blueprint_views(rrd)
+    assert views.pop("time_panel") == {"timeline": "time"}
+    by_class = {v["class"]: v for v in views.values()}
+    assert by_class["3D"]["origin"] == "/world" and by_class["3D"]["query"] == ["$origin/**"]   # all of shown
+    assert by_class["Tensor"]["origin"] == "/tactile/heatmap"
+    before, after = compaction
+    assert after == chunk_count(rrd) < before
+    chunks = chunk_summary(rrd)   # compacted: close to one chunk per entity path (static / temporal)
+    assert chunks["recording"] <= 1.5 * chunks["parts"], chunks

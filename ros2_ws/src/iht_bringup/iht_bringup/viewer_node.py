@@ -6,6 +6,10 @@ starts a local server (127.0.0.1, memory-limited) with a web viewer.
     viewer_node --ros-args -p serve:=true          # then open http://127.0.0.1:9090
     viewer_node --bag runs/bag_01 [--rrd out.rrd]  # replay a bag, no ROS graph needed
 
+The .rrd opens on the logger's blueprint (3D view of hand, object and taxels, taxel heatmap,
+joint and policy plots) with the ``time`` timeline in seconds from the start, and is compacted
+when the node stops (``[viewer_node] wrote <rrd>: <n> chunks (compacted from <m>)``).
+
 Subscriptions are best effort (they match reliable and best-effort publishers; a viewer may
 skip a message, the recorder may not), with a deep queue so that a busy moment (a 3D update)
 does not drop the 300 Hz joint states.
@@ -157,6 +161,10 @@ class ViewerNode(Node):
     def close(self) -> None:
         if self.viz is not None:
             self.viz.close()
+            if self.viz.compaction is not None:
+                before, after = self.viz.compaction
+                # print, not the logger: the logging context may be gone at this point.
+                print(f"[viewer_node] wrote {self.cfg.rrd_path}: {after} chunks (compacted from {before})", flush=True)
         if self.server is not None:
             from tactile_iht.viz.server import stop_server
             stop_server(self.server)

@@ -295,59 +295,68 @@ def iter_messages(path: str | os.PathLike, topics: Sequence[str] | None = None
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
+def verify_file(file: Path) -> tuple[list[str], dict[str, int]]:
+    """One .mcap file of :func:`verify_bag`: its disagreements ([] = finished and consistent) and
+    its messages per topic by a stream read of every record (CRCs checked)."""
+    from mcap.reader import make_reader
+    out: list[str] = []
+    chans: dict[int, str] = {}
+    stream: dict[str, int] = {}
+    damage: list[str] = []
+    for kind, rec in _records(file, damage):
+        if kind == "channel":
+            chans[rec.id] = rec.topic
+        elif kind == "message":
+            topic = chans.get(rec.channel_id, f"(channel {rec.channel_id})")
+            stream[topic] = stream.get(topic, 0) + 1
+    out += [d.removeprefix("partial: ") for d in damage]
+    name = file.name
+    with open(file, "rb") as f:
+        f.seek(max(0, file.stat().st_size - len(_MCAP_MAGIC)))
+        finished = f.read() == _MCAP_MAGIC
+    if not finished:
+        out.append(f"{name} has no MCAP footer and summary (its writer was not finished)")
+        return out, stream
+    try:
+        with open(file, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                out.append(f"{name} has no MCAP summary statistics (not finished)")
+                return out, stream
+            names = {cid: c.topic for cid, c in summary.channels.items()}
+            stats = {names.get(cid, f"(channel {cid})"): n
+                     for cid, n in summary.statistics.channel_message_counts.items() if n}
+            if stats != stream:
+                out.append(f"{name}: the MCAP summary counts {stats}, the file holds {stream}")
+            if summary.statistics.message_count != sum(stream.values()):
+                out.append(f"{name}: the MCAP summary counts {summary.statistics.message_count} messages, "
+                           f"the file holds {sum(stream.values())}")
+            indexed: dict[str, int] = {}
+            for _, ch, _ in reader.iter_messages():
+                indexed[ch.topic] = indexed.get(ch.topic, 0) + 1
+            if indexed != stream:
+                out.append(f"{name}: its indexes reach {indexed}, the file holds {stream}")
+    except Exception as e:  # noqa: BLE001 - any failure of the summary / index read is a disagreement
+        out.append(f"{name}: summary or indexed read failed ({type(e).__name__}: {e})")
+    return out, stream
+
+
 def verify_bag(path: str | os.PathLike) -> list[str]:
     """Check that a finished bag holds what it says it holds; returns one line per disagreement
     ([] = consistent). Compared, per topic and in total: metadata.yaml's message counts, each
     file's MCAP summary statistics, its indexed read (chunk and message indexes) and a stream read
     of every record (CRCs checked) to the footer. A missing metadata.yaml or summary, or a file
     that does not read to its end, is a disagreement too (the bag was not finished)."""
-    from mcap.reader import make_reader
     path = Path(path)
     meta, files, problems = _load_metadata(path)
     out = [p for p in problems]
     held: dict[str, int] = {}          # stream read, all files
     for file in files:
-        chans: dict[int, str] = {}
-        stream: dict[str, int] = {}
-        damage: list[str] = []
-        for kind, rec in _records(file, damage):
-            if kind == "channel":
-                chans[rec.id] = rec.topic
-            elif kind == "message":
-                topic = chans.get(rec.channel_id, f"(channel {rec.channel_id})")
-                stream[topic] = stream.get(topic, 0) + 1
-        out += [d.removeprefix("partial: ") for d in damage]
+        found, stream = verify_file(file)
+        out += found
         for t, n in stream.items():
             held[t] = held.get(t, 0) + n
-        name = file.name
-        with open(file, "rb") as f:
-            f.seek(max(0, file.stat().st_size - len(_MCAP_MAGIC)))
-            finished = f.read() == _MCAP_MAGIC
-        if not finished:
-            out.append(f"{name} has no MCAP footer and summary (its writer was not finished)")
-            continue
-        try:
-            with open(file, "rb") as f:
-                reader = make_reader(f)
-                summary = reader.get_summary()
-                if summary is None or summary.statistics is None:
-                    out.append(f"{name} has no MCAP summary statistics (not finished)")
-                    continue
-                names = {cid: c.topic for cid, c in summary.channels.items()}
-                stats = {names.get(cid, f"(channel {cid})"): n
-                         for cid, n in summary.statistics.channel_message_counts.items() if n}
-                if stats != stream:
-                    out.append(f"{name}: the MCAP summary counts {stats}, the file holds {stream}")
-                if summary.statistics.message_count != sum(stream.values()):
-                    out.append(f"{name}: the MCAP summary counts {summary.statistics.message_count} messages, "
-                               f"the file holds {sum(stream.values())}")
-                indexed: dict[str, int] = {}
-                for _, ch, _ in reader.iter_messages():
-                    indexed[ch.topic] = indexed.get(ch.topic, 0) + 1
-                if indexed != stream:
-                    out.append(f"{name}: its indexes reach {indexed}, the file holds {stream}")
-        except Exception as e:  # noqa: BLE001 - any failure of the summary / index read is a disagreement
-            out.append(f"{name}: summary or indexed read failed ({type(e).__name__}: {e})")
     if meta:
         counts = {t["topic_metadata"]["name"]: int(t.get("message_count") or 0)
                   for t in meta.get("topics_with_message_count") or [] if "topic_metadata" in t}

@@ -5,8 +5,11 @@ rosbags), so recording needs no deserialization and no ROS import here.
 Crash safety: messages go into MCAP chunks; a chunk is written to the file when it reaches
 ``chunk_size`` bytes or ``flush_interval_s`` after its first message, whichever comes first. A
 writer that is killed leaves an MCAP without summary whose complete chunks every reader of this
-package (and ``mcap recover``) still reads; :meth:`BagWriter.close` writes the summary, the footer
-and metadata.yaml.
+package still reads; ``python -m tactile_iht.io reindex BAG`` (:mod:`tactile_iht.io.reindex`)
+turns it into a finished bag that rosbags and the mcap indexed reader open.
+:meth:`BagWriter.close` writes the summary, the footer and metadata.yaml. ``custom_data`` is also
+written at the start, as the MCAP metadata record :data:`CUSTOM_DATA_RECORD`, so that the
+labels of a killed recording survive in its .mcap.
 
 Interrupted writes: the mcap writer is plain Python, so an exception raised in the middle of one
 of its calls (a KeyboardInterrupt from SIGINT lands at any bytecode of the main thread) leaves
@@ -41,6 +44,8 @@ from .types import message_definition, normalize_type, type_hash
 
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
+CUSTOM_DATA_RECORD = "tactile_iht.custom_data"
+"""Name of the MCAP metadata record that holds metadata.yaml's custom_data (written at the start)."""
 
 
 def qos_dict(reliability: str = "reliable", durability: str = "volatile", history: str = "keep_last",
@@ -129,6 +134,8 @@ class BagWriter:
         self._file = _DirectFile(self.path / self.file_name)
         self._mcap = Writer(self._file, chunk_size=chunk_size, compression=kinds[compression])
         self._mcap.start(profile="ros2", library="tactile_iht.io.BagWriter")
+        if self.custom_data:
+            self._mcap.add_metadata(CUSTOM_DATA_RECORD, dict(self.custom_data))
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, int] = {}
         self._lock = threading.Lock()
@@ -236,10 +243,7 @@ class BagWriter:
                 self._file.close()
             if self.broken is not None:
                 raise BagWriteError(self._broken_text())
-            meta = self.path / "metadata.yaml"
-            tmp = self.path / ".metadata.yaml.tmp"
-            tmp.write_text(yaml.safe_dump(self._metadata(), sort_keys=False))
-            os.replace(tmp, meta)
+            write_metadata(self.path, self._metadata())
             return self.path
 
     def __enter__(self) -> "BagWriter":
@@ -270,24 +274,47 @@ class BagWriter:
                 f"(readable up to its last complete chunk) and there is no metadata.yaml")
 
     def _metadata(self) -> dict[str, Any]:
-        start = self._first_ns or 0
-        duration = (self._last_ns - self._first_ns) if self._first_ns is not None else 0
-        total = sum(t.count for t in self._topics.values())
-        topics = [{"topic_metadata": {"name": t.name, "type": t.msgtype, "serialization_format": "cdr",
-                                      "offered_qos_profiles": t.qos, "type_description_hash": t.rihs01},
-                   "message_count": t.count} for t in self._topics.values()]
-        return {"rosbag2_bagfile_information": {
-            "version": METADATA_VERSION,
-            "storage_identifier": "mcap",
-            "duration": {"nanoseconds": int(duration)},
-            "starting_time": {"nanoseconds_since_epoch": int(start)},
-            "message_count": int(total),
-            "topics_with_message_count": topics,
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [self.file_name],
-            "files": [{"path": self.file_name, "starting_time": {"nanoseconds_since_epoch": int(start)},
-                       "duration": {"nanoseconds": int(duration)}, "message_count": int(total)}],
-            "custom_data": dict(self.custom_data),
-            "ros_distro": ROS_DISTRO,
-        }}
+        return bag_metadata([self.file_name],
+                            [(t.name, t.msgtype, t.qos, t.rihs01, t.count) for t in self._topics.values()],
+                            self._first_ns, self._last_ns, self.custom_data)
+
+
+def bag_metadata(files: Sequence[str], topics: Sequence[tuple[str, str, list, str, int]],
+                 first_ns: int | None, last_ns: int | None, custom_data: Mapping[str, str],
+                 file_counts: Sequence[tuple[int | None, int | None, int]] | None = None) -> dict[str, Any]:
+    """metadata.yaml (version 9) as a mapping. topics: (name, type, offered QoS list, RIHS01 hash,
+    message count) each; first_ns / last_ns: the earliest and latest log time (None: no message);
+    file_counts: per file (first_ns, last_ns, messages), default: one file holding everything."""
+    start = first_ns or 0
+    duration = (last_ns - first_ns) if first_ns is not None and last_ns is not None else 0
+    total = sum(int(t[4]) for t in topics)
+    if file_counts is None:
+        file_counts = [(first_ns, last_ns, total)]
+    entries = [{"topic_metadata": {"name": name, "type": msgtype, "serialization_format": "cdr",
+                                   "offered_qos_profiles": list(qos), "type_description_hash": rihs},
+                "message_count": int(count)} for name, msgtype, qos, rihs, count in topics]
+    file_entries = [{"path": f, "starting_time": {"nanoseconds_since_epoch": int(a or 0)},
+                     "duration": {"nanoseconds": int(b - a) if a is not None and b is not None else 0},
+                     "message_count": int(n)} for f, (a, b, n) in zip(files, file_counts)]
+    return {"rosbag2_bagfile_information": {
+        "version": METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": int(duration)},
+        "starting_time": {"nanoseconds_since_epoch": int(start)},
+        "message_count": int(total),
+        "topics_with_message_count": entries,
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": list(files),
+        "files": file_entries,
+        "custom_data": {str(k): str(v) for k, v in custom_data.items()},
+        "ros_distro": ROS_DISTRO,
+    }}
+
+
+def write_metadata(path: Path, metadata: Mapping[str, Any]) -> None:
+    """Write <path>/metadata.yaml atomically (a temporary file renamed over it)."""
+    meta = Path(path) / "metadata.yaml"
+    tmp = Path(path) / ".metadata.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(dict(metadata), sort_keys=False))
+    os.replace(tmp, meta)

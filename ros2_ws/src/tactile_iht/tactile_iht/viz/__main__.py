@@ -37,7 +37,9 @@ def main(argv=None) -> int:
         logger = RerunLogger(rrd_path=rrd, connect_url=url)
         counts = log_bag(args.bag, logger, hand_hz=args.hand_hz, progress=True)
         logger.close()
-        print(f"[viz] logged {counts}" + (f" to {rrd}" if rrd else ""), flush=True)
+        print(f"[viz] logged {counts}" + (f" to {rrd}" if rrd else "") +
+              (f" ({logger.compaction[1]} chunks, compacted from {logger.compaction[0]})" if logger.compaction else ""),
+              flush=True)
         if server is not None:
             print("[viz] Ctrl-C to stop the server", flush=True)
             server.wait()
