@@ -24,6 +24,15 @@ NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 
 WIRE_NODES = ("wire_world_node", "reskin_node", "binarizer_node", "allegro_node", "policy_node",
               "recorder_node", "viewer_node")
 WORLD = "wire_world_node"
+MODEL_SIGNS = "/sim/reskin/model_tactile"   # sim_bridge.sim_node.TOPIC_MODEL_SIGNS (no rclpy import here)
+
+
+def recorder_topics() -> list[str]:
+    """The topics of the installed recorder_node.yaml."""
+    import yaml
+    from ament_index_python.packages import get_package_share_directory
+    path = Path(get_package_share_directory("iht_bringup")) / "config" / "recorder_node.yaml"
+    return list(yaml.safe_load(path.read_text())["recorder_node"]["ros__parameters"]["topics"])
 
 
 def check_wire_options(a) -> None:
@@ -58,7 +67,9 @@ def make_wire_graph(a, out: Path, extra: dict[str, dict], labels: str) -> list[N
              **({"faults": list(a.fault)} if a.fault else {}),
              **({"overlay": str(Path(a.overlay).resolve())} if a.overlay else {}), **extra.get(WORLD, {})}
     policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}), **extra.get("policy_node", {})}
-    recorder = {"output": str(out / "bag"), "labels": labels, **extra.get("recorder_node", {})}
+    # the recorder's own topics plus the skin model's signs, for the binarizer agreement
+    recorder = {"output": str(out / "bag"), "labels": labels, "topics": recorder_topics() + [MODEL_SIGNS],
+                **extra.get("recorder_node", {})}
     viewer = {"rrd_path": str(out / "viewer.rrd"), "scene_object": a.object, **extra.get("viewer_node", {})}
     procs = hardware_graph(record=a.record, viewer=a.viewer, policy=policy, recorder=recorder,
                            reskin={"port": link, **extra.get("reskin_node", {})},
