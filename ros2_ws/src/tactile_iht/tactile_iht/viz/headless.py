@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from .logger import TIMELINE
-from .server import BIND, free_port, rerun_executable
+from .server import BIND, free_port, rerun_executable, stop_server
 
 
 def vulkan_missing() -> str:
@@ -47,7 +47,8 @@ class HeadlessViewer:
         out = open(log, "w") if log else subprocess.DEVNULL
         self.proc = subprocess.Popen([rerun_executable(), "--headless", "--renderer", "vulkan", "--bind", BIND,
                                       "--port", str(self.port), "--window-size", window_size, "--hide-welcome-screen"],
-                                     stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ))
+                                     stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ),
+                                     start_new_session=True)   # the CLI wraps a binary: stopped as a group
         deadline = time.monotonic() + start_timeout_s
         while True:
             try:
@@ -109,13 +110,8 @@ class HeadlessViewer:
         self.client.set_blueprint(bp, of="recording")
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        """Stop the viewer: the CLI wrapper and the binary it started (its process group)."""
+        stop_server(self.proc)
 
     def __enter__(self) -> "HeadlessViewer":
         return self
