@@ -394,7 +394,8 @@ def wait_for_listeners(sup: Supervisor, monitor, a: argparse.Namespace, timeout_
     needs = {f"the supervisor's {t}": (lambda t=t: monitor.publisher_count(t) > 0)
              for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION)}
     if a.record:
-        for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_STATES, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION):
+        held = () if getattr(a, "wire", False) else (C.TOPIC_JOINT_TARGET,)   # sim_node's; the replay needs its t = 0
+        for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_STATES, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION) + held:
             needs[f"recorder_node's {t}"] = in_log("recorder_node", f"recording {t} [")
     if a.viewer:
         needs["viewer_node's set-up"] = in_log("viewer_node", "viewing the graph")
@@ -544,6 +545,16 @@ def run(a: argparse.Namespace, echo=print) -> int:
         bag_metrics, bag_errors, bag_start = evaluate(out, a, echo, t_start, t_end)
         summary.update(metrics=bag_metrics, bag_errors=bag_errors, bag_first_action_s=bag_start)
         errors += bag_errors
+        if a.wire:   # what the drivers reported during the run: faults, stale inputs, recoveries
+            events = wire_graph.device_events(out / "bag", t_start)
+            summary["device_events"] = events
+            for e in events:
+                echo(f"[sim_graph] {e['status']}: {e['level']} at {e['t_s']:+.2f} s: {e['message']}")
+            faults = [e for e in events if e["level"] == "ERROR" and e["t_s"] >= 0.0]
+            if faults and not a.fault:   # injected faults are the point of such a run; others are not
+                errors.append(f"{faults[0]['status']} reported ERROR at {faults[0]['t_s']:+.2f} s of the episode: "
+                              f"{faults[0]['message']}")
+                echo(f"[sim_graph] ERROR: {errors[-1]}")
     if errors and code == 0:
         code = 1
     summary["errors"] = errors

@@ -80,6 +80,30 @@ def make_wire_graph(a, out: Path, extra: dict[str, dict], labels: str) -> list[N
     return [NodeProc(WORLD, "sim_bridge", WORLD, [("sim_bridge", f"{WORLD}.yaml")], world)] + procs
 
 
+LEVELS = ("OK", "WARN", "ERROR", "STALE")
+
+
+def device_events(bag_path: Path, t_start: float | None) -> list[dict]:
+    """Every level change of every /diagnostics status in the bag (the drivers' faults, stale
+    inputs, recoveries), in time order: {"status", "level", "t_s" (from the episode start, wall
+    receipt of the recorder), "message"}. The first message of each status is listed only if it
+    is not OK."""
+    from tactile_iht import constants as C
+    from tactile_iht.io import read_bag
+    d = read_bag(bag_path, topics=[C.TOPIC_DIAGNOSTICS]).diagnostics()
+    t0 = t_start if t_start is not None else (float(d.stamp[0]) if len(d) else 0.0)
+    last: dict[str, int] = {}
+    out = []
+    for stamp, row in zip(d.stamp, d.statuses):
+        for st in row:
+            prev = last.get(st.name, 0)
+            if st.level != prev:
+                out.append({"status": st.name, "level": LEVELS[st.level] if 0 <= st.level < 4 else str(st.level),
+                            "t_s": round(float(stamp) - t0, 3), "message": st.message})
+            last[st.name] = st.level
+    return out
+
+
 def in_netns() -> bool:
     return os.environ.get(NETNS_FLAG) == "1"
 

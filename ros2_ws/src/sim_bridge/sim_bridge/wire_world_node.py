@@ -213,12 +213,15 @@ class WireWorldNode(Node):
         w = self.wire
         rtf = w.realtime_factor()
         steps = np.asarray(w.plant.step_s) * 1e3
+        gaps = np.asarray(w.emu.position_send_gaps[100:]) * 1e3   # (the first are from the hold)
         print(
             f"[wire_world_node] wire world closed: {w.emu.steps} physics steps ({w.world.time:.2f} s sim), real-time factor "
             f"{rtf if rtf is None else round(rtf, 4)}, step p50/p99 "
             f"{np.percentile(steps, 50) if steps.size else float('nan'):.3f}/"
             f"{np.percentile(steps, 99) if steps.size else float('nan'):.3f} ms, "
-            f"{w.reskin.frames_written} skin frames, {self._counts['pose']} poses, {w.emu.torque_frames} torque frames", flush=True)
+            f"{w.reskin.frames_written} skin frames, {self._counts['pose']} poses, {w.emu.torque_frames} torque frames, position report gap p99/max "
+            f"{np.percentile(gaps, 99) if gaps.size else float('nan'):.2f}/{gaps.max() if gaps.size else float('nan'):.2f} ms",
+            flush=True)
         w.stop()
 
 
