@@ -87,3 +87,31 @@ def test_bad_input_is_one_line_and_nothing_starts(tmp_path, args, words):
     assert r.returncode == 2, r.stdout + r.stderr
     assert len(err) == 1 and words in err[0], err
     assert not out.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not netns_ok(), reason="needs unshare -n (root) for cross-process virtual CAN")
+def test_device_faults_with_the_policy_running(tmp_path):
+    """A ReSkin unplug (1.5 s, so that reskin_node's 1 Hz diagnostics see it), a short CAN stall and a foreign transmitter during the episode: the drivers
+    do what docs/drivers.md's fault table says (reskin_node: not connected, then streaming again
+    with the baseline kept in contact; allegro_node: a 60 ms stall is late feedback, not a fault;
+    another transmitter faults it: zero torque, System OFF), the bag's /diagnostics records it and
+    the summary lists it; injected faults do not make the run an error."""
+    out = tmp_path / "run"
+    r = sim_graph("--wire", "--episode-s", "8", "--record", "--out", str(out), "--can-port", "43142",
+                  "--fault", "reskin:unplug@2:1.5", "--fault", "can:stall@5:0.06", "--fault", "can:foreign@7:0")
+    text = r.stdout + r.stderr
+    assert r.returncode == 0, text[-4000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["exit_codes"].values()) == {0}, s["exit_codes"]
+    ev = s["device_events"]
+    reskin = [e for e in ev if e["status"].startswith("reskin_node")]
+    allegro = [e for e in ev if e["status"].startswith("allegro_node")]
+    unplugged = [i for i, e in enumerate(reskin) if e["level"] == "ERROR" and "not connected" in e["message"]]
+    assert unplugged and any(e["level"] == "OK" and "streaming" in e["message"] for e in reskin[unplugged[0]:]), reskin
+    fault = [e for e in allegro if e["level"] == "ERROR" and "another transmitter" in e["message"]]
+    assert fault, allegro
+    assert not any("feedback dead" in e["message"] for e in allegro), allegro   # the stall stayed below 100 ms
+    log = (out / "logs" / "allegro_node.log").read_text()
+    assert "another transmitter" in log and "System OFF" in log, log[-2000:]
+    assert f"{fault[0]['status']}: ERROR at" in text   # and on the console

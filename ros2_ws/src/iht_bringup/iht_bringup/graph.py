@@ -5,6 +5,7 @@ cannot drift apart. No rclpy and no launch imports here.
 """
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -56,7 +57,8 @@ def ros_value(v: object) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (list, tuple)):
-        return "[" + ",".join(ros_value(x) for x in v) + "]"
+        # strings inside a list are quoted: "can:stall@5:0.2" is not a plain YAML scalar there
+        return "[" + ",".join(json.dumps(x) if isinstance(x, str) else ros_value(x) for x in v) + "]"
     if isinstance(v, str) and v == "":
         return "''"
     return str(v)
