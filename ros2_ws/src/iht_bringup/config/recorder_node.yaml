@@ -3,7 +3,7 @@ recorder_node:
   ros__parameters:
     output: ""                # "" = ./rosbag2_<date-time> in the working directory
     topics: ["/reskin/raw", "/reskin/tactile", "/allegro/joint_states", "/allegro/joint_cmd",
-             "/object/pose", "/diagnostics", "/clock", "/policy/extrinsics", "/policy/action"]
+             "/object/pose", "/diagnostics", "/clock", "/policy/extrinsics", "/policy/action", "/sim/joint_target"]
     labels: ""                # e.g. "policy=s3_axis,object=cylinder,tilt_deg=0" -> metadata custom_data
     queue_depth: 1000
     chunk_size: 1048576

@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
 from rclpy.serialization import deserialize_message
-from iht_ros.rosutil import COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, cloud_fields
+from iht_ros.rosutil import COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, TARGET_QOS, cloud_fields
 
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
 
@@ -33,6 +33,7 @@ TOPICS = {
     C.TOPIC_RESKIN_RAW: (PointCloud2, SENSOR_QOS),
     C.TOPIC_OBJECT_POSE: (PoseStamped, SENSOR_QOS),
     C.TOPIC_JOINT_CMD: (JointState, COMMAND_QOS),
+    C.TOPIC_JOINT_TARGET: (JointState, TARGET_QOS),   # sim_node: the held targets, from when they act
     C.TOPIC_POLICY_ACTION: (JointState, SENSOR_QOS),
     C.TOPIC_POLICY_EXTRINSICS: (JointState, SENSOR_QOS),
     C.TOPIC_CLOCK: (Clock, DEFAULT_QOS),

@@ -32,6 +32,9 @@ SENSOR_QOS: QoSProfile = qos_profile_sensor_data
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 DEFAULT_QOS = QoSProfile(depth=10)
+# sim_node's held joint targets (/sim/joint_target): reliable and deep, so a replay loses none
+TARGET_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 
 
 # ---------------------------------------------------------------------------------------------

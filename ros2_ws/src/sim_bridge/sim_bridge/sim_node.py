@@ -5,6 +5,12 @@ Subscribes /allegro/joint_cmd (by joint name, reliable depth 1). Publishes /alle
 /clock (every physics step) and /diagnostics (1 Hz). Services ~/reset and ~/start
 (std_srvs/Trigger; ~/start ends the hold of `start_on_request`).
 
+/sim/joint_target (JointState, reliable, depth 100): the targets the PD holds, stamped
+with the sim time from which they act: the episode's initial (grasp) target at its t = 0, then
+each command at the physics step it took effect (its arrival, not its stamp: in real time a
+command arrives 1-4 steps after the boundary it is stamped with, and in lockstep the first,
+off-boundary ramp command waits for the next boundary). The mismatch tool replays these.
+
 Parameter `overlay` (path, "" = none): a mismatch overlay YAML (docs/mismatch.md) applied to the
 world's model, published joint states and raw field (WorldConfig.overlay).
 
@@ -28,7 +34,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
-from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
+from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, TARGET_QOS, JointOrderError,
                                  declare_config, joint_state_msg, joint_vector, raw_cloud, seconds_from_stamp,
                                  stamp_from_seconds,
                                  tactile_cloud)
@@ -88,6 +94,7 @@ class SimNode(Node):
                           if raw and self.cfg.publish_model_signs else None)
         self.pub_pose = self.create_publisher(PoseStamped, C.TOPIC_OBJECT_POSE, SENSOR_QOS)
         self.pub_clock = self.create_publisher(Clock, C.TOPIC_CLOCK, DEFAULT_QOS)
+        self.pub_target = self.create_publisher(JointState, C.TOPIC_JOINT_TARGET, TARGET_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
         self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -182,6 +189,12 @@ class SimNode(Node):
         self.pub_clock.publish(clock)
         self._last_msgs[self.pub_js], self._last_msgs[self.pub_clock] = js, clock
 
+    def _publish_target(self) -> None:
+        """The held targets, stamped with the sim time from which they act (the next step's start)."""
+        t = self.world.target
+        self.pub_target.publish(joint_state_msg(stamp_from_seconds(self._clock_base + self.world.time),
+                                                t, np.zeros_like(t), np.zeros_like(t)))
+
     def _run(self) -> None:
         """Step, publish, sleep to the next deadline; resynchronise after a stall of > 0.1 s."""
         rtf = float(self.cfg.real_time_factor)
@@ -192,6 +205,7 @@ class SimNode(Node):
                                            (self.cfg.start_on_request and not self._start_req.is_set())):
             self.pub_clock.publish(Clock(clock=stamp_from_seconds(0.0)))
             time.sleep(0.05)
+        self._publish_target()   # the episode's initial (grasp) target, acting from t = 0
         deadline = time.monotonic()
         last_diag = deadline
         last_counts = dict(self._counts)
@@ -203,10 +217,12 @@ class SimNode(Node):
                     self._cmd = None
                 self._reset_req.clear()
                 self._reset_done.set()
+                self._publish_target()
             with self._lock:
                 cmd, self._cmd = self._cmd, None
             if cmd is not None:
                 self.world.set_target(cmd)  # joint_vector already rejected non-finite values
+                self._publish_target()
             t0 = time.perf_counter()
             tick = self.world.step()
             try:

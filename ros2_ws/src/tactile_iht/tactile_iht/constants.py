@@ -116,6 +116,9 @@ TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
 TOPIC_POLICY_EXTRINSICS = "/policy/extrinsics"
 TOPIC_POLICY_ACTION = "/policy/action"
+# sim_node: the joint targets its PD holds, stamped with the sim time from which they act (a
+# command takes effect at the first physics step after it arrives; the t = 0 grasp target too)
+TOPIC_JOINT_TARGET = "/sim/joint_target"
 FRAME_PAD = "reskin_pad"
 FRAME_WORLD = "world"
 FRAME_PALM = "palm"

@@ -26,6 +26,7 @@ TOPIC_TYPES: dict[str, str] = {
     C.TOPIC_CLOCK: CLOCK,
     C.TOPIC_POLICY_EXTRINSICS: JOINT_STATE,
     C.TOPIC_POLICY_ACTION: JOINT_STATE,
+    C.TOPIC_JOINT_TARGET: JOINT_STATE,
 }
 
 # Names a JointState topic is read into by default (columns of the arrays, in this order).
@@ -33,6 +34,7 @@ JOINT_NAMES_OF_TOPIC: dict[str, tuple[str, ...]] = {
     C.TOPIC_JOINT_STATES: C.JOINT_NAMES,
     C.TOPIC_JOINT_CMD: C.JOINT_NAMES,
     C.TOPIC_POLICY_ACTION: C.JOINT_NAMES,
+    C.TOPIC_JOINT_TARGET: C.JOINT_NAMES,
     C.TOPIC_POLICY_EXTRINSICS: C.EXTRINSICS_NAMES,
 }
 

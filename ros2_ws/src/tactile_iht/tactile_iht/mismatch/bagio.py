@@ -16,6 +16,12 @@ def from_bag(path: str | Path) -> Recording:
     except BagError as e:
         raise RecordingError(f"{path}: {e} (the mismatch tool needs {C.TOPIC_JOINT_STATES} and {C.TOPIC_JOINT_CMD})") from e
     js, cmd = bag.joints(C.TOPIC_JOINT_STATES), bag.joints(C.TOPIC_JOINT_CMD)
+    labels = dict(bag.labels)
+    if C.TOPIC_JOINT_TARGET in bag and len(bag.joints(C.TOPIC_JOINT_TARGET)):
+        # a simulator's bag: the targets its PD held, stamped from when they acted (the initial
+        # grasp target included), rather than the commands as stamped by their sender
+        cmd = bag.joints(C.TOPIC_JOINT_TARGET)
+        labels["command_source"] = C.TOPIC_JOINT_TARGET
     if js.names and set(js.names) != set(C.JOINT_NAMES):
         raise RecordingError(f"{path}: joint names {list(js.names)} do not match the contract {list(C.JOINT_NAMES)}")
     ns0 = int(js.stamp_ns[0]) if len(js) else 0
@@ -23,7 +29,7 @@ def from_bag(path: str | Path) -> Recording:
     t0 = 0.0
     rec = Recording(name=Path(path).stem, t_cmd=to_s(cmd.stamp_ns) - t0, q_cmd=cmd.position,
                     t_js=to_s(js.stamp_ns) - t0, q=js.position, qd=js.velocity, effort=js.effort,
-                    joint_names=tuple(js.names) or C.JOINT_NAMES, meta=dict(bag.labels))
+                    joint_names=tuple(js.names) or C.JOINT_NAMES, meta=labels)
     if C.TOPIC_OBJECT_POSE in bag:
         p = bag.pose(C.TOPIC_OBJECT_POSE)
         rec.t_pose, rec.obj_pos, rec.obj_quat = to_s(p.stamp_ns) - t0, p.position, p.quat_wxyz

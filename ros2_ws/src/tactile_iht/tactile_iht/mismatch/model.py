@@ -13,12 +13,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .. import constants as C
-from ..tactile.field_model import FieldModel
-from ..tactile.pointcloud import sample_object_cloud
-from ..tactile.skin import SkinConfig, SkinModel
-from ..transforms import wxyz_to_xyzw
+from ..tactile.field_model import FieldModel, FieldModelConfig
+from ..transforms import angular_velocity, wxyz_to_xyzw
+from ..sim.world import WorldConfig, make_skin, reset_skin_noise
 from ..sim.sensor_effects import SIGMA_XT, TAU0, backlash_offset, crosstalk_kernel  # noqa: F401 (the tool's sensor formulas)
-from .replay import EngineParams, Replayer, SimOut
+from .replay import STAMP_TOL, EngineParams, Replayer, SimOut
+
+
+def step_index(t_sim: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the first rollout sample at or after each time t (stamps within STAMP_TOL of a step
+    are that step: recorded stamps are integer ns, the rollout's grid float)."""
+    return np.clip(np.searchsorted(t_sim, np.asarray(t) - STAMP_TOL), 0, len(t_sim) - 1)
+
 
 @dataclass
 class SensorParams:
@@ -63,20 +69,33 @@ class Channel:
         self.rec = rep.rec
         self.skin = self.fm = None
         if self.rec.has_tactile:
-            cloud = sample_object_cloud(rep.base, 400, seed=0)
-            self.skin = SkinModel(cloud.points[None], cloud.area, SkinConfig(threshold_noise=0.0), seed=0)
-            self.fm = FieldModel(seed=0)
+            # sim_node's own skin and field models (sim.world), configured as the recording says
+            # (its labels: seed; n_points from the world's configuration), without the white noise
+            wc = WorldConfig(object=rep.cfg.object, n_points=int(self.rec.meta.get("n_points", WorldConfig.n_points)))
+            seed = int(self.rec.meta.get("seed", wc.seed))
+            self.skin = make_skin(rep.base, wc.n_points, seed)
+            reset_skin_noise(self.skin, seed)
+            self.fm = FieldModel(FieldModelConfig(noise_t=[0.0, 0.0, 0.0]), seed=seed)
+            self.fm.reset(seed)
 
     def ideal_field(self, sim: SimOut) -> np.ndarray:
+        """(L, 16, 3) tesla at the recorded tactile times, computed as sim_node's world does: the
+        object's velocity finite-differenced since the previous tactile sample (since the start for
+        the first one), the skin's signals, the field model's deterministic part."""
         t = self.rec.t_tac
-        k = np.clip(np.searchsorted(sim.t, t), 0, len(sim.t) - 1)
-        quat = sim.obj_quat[k]
+        k = step_index(sim.t, t)
+        pos, quat = sim.obj_pos[k], sim.obj_quat[k]
         rots = Rotation.from_quat(wxyz_to_xyzw(quat)).as_matrix()
         n = len(t)
-        S = self.skin.continuous(sim.obj_pos[k], rots, np.tile(self.rep.pad_pos, (n, 1)),
-                                 np.tile(self.rep.pad_rot, (n, 1, 1)), sim.obj_linvel[k],
-                                 np.einsum("nij,nj->ni", rots, sim.obj_angvel_body[k]), env_ids=np.zeros(n, np.int64))
-        return self.fm.signal_field(S) if self.fm.gain is not None else S
+        t_prev = np.concatenate([[sim.t[0]], t[:-1]])
+        pos_prev = np.vstack([sim.obj_pos[:1], pos[:-1]])
+        quat_prev = np.vstack([sim.obj_quat[:1], quat[:-1]])
+        h = np.maximum(t - t_prev, self.rep.dt)
+        lin = (pos - pos_prev) / h[:, None]
+        ang = np.array([angular_velocity(quat_prev[i], quat[i], h[i]) for i in range(n)])
+        S = self.skin.continuous(pos, rots, np.tile(self.rep.pad_pos, (n, 1)),
+                                 np.tile(self.rep.pad_rot, (n, 1, 1)), lin, ang, env_ids=np.zeros(n, np.int64))
+        return np.stack([self.fm.sample(S[i].astype(np.float64))[0] for i in range(n)])
 
     def predict(self, sim: SimOut, st: State) -> dict[str, np.ndarray]:
         rec, sen, rep = self.rec, st.sensor, self.rep
@@ -86,12 +105,12 @@ class Channel:
         if np.any(sen.backlash != 0):
             # the link rests on the side of the gap the transmitted load pushes it to
             tau = sim.link_torque(rep.idx.dof_hand)
-            k = np.clip(np.searchsorted(sim.t, t), 0, len(sim.t) - 1)
+            k = step_index(sim.t, t)
             q = q - backlash_offset(sen.backlash, tau[k], sen.backlash_tau)
         out["q"] = q
         if rec.has_object:
             out["obj_pos"] = sim.at("obj_pos", rec.t_pose)
-            k = np.clip(np.searchsorted(sim.t, rec.t_pose), 0, len(sim.t) - 1)
+            k = step_index(sim.t, rec.t_pose)
             out["obj_quat"] = sim.obj_quat[k]
         if rec.has_tactile:
             if sim.field is None:       # the rollout's ideal field, computed once (a rollout is one recording's)

@@ -25,9 +25,9 @@ from scipy.spatial.transform import Rotation
 from .. import constants as C
 from ..sim.grasp import scripted_grasp
 from ..sim.scene import SceneConfig, SceneIndex, build_spec, offset_com_in_spec, reset_data
-from ..tactile.field_model import FieldModel
-from ..tactile.pointcloud import sample_object_cloud
-from ..tactile.skin import SkinConfig, SkinModel
+from ..tactile.field_model import FieldModel, FieldModelConfig
+from ..sim.world import WorldConfig, make_skin, reset_skin_noise
+from ..transforms import angular_velocity
 from .recording import Recording
 
 SCENARIOS = {"free": "none", "contact": "cylinder_train"}
@@ -256,20 +256,27 @@ def generate(scenario: str, effects: dict, seed: int, duration: float = 20.0, ki
         rot = Rotation.from_quat(QU[kq][:, [1, 2, 3, 0]]) * Rotation.from_rotvec(rng.normal(0, NOISE["ang"], (len(tp), 3)))
         quat = rot.as_quat()[:, [3, 0, 1, 2]]
         rec.t_pose, rec.obj_pos, rec.obj_quat = tp, pos, quat
-        # tactile: the project's skin model (deterministic thresholds) and field model, then sensor effects
+        # tactile: sim_node's skin (sim.world.make_skin, seed 0, episode 0) and field model, the object's
+        # velocity finite-differenced since the previous sample (as the world does), then sensor effects
         tt = np.arange(0.0, T[-1] - 0.01, 1.0 / C.RESKIN_HZ)
         tt = np.sort(np.clip(tt + rng.normal(0, NOISE["jitter"], len(tt)), 0, T[-1]))
         kt = np.clip(np.searchsorted(T, tt), 0, len(T) - 1)
         mujoco.mj_forward(model, data)
         pad_pos, pad_rot = data.xpos[idx.pad_body].copy(), data.xmat[idx.pad_body].reshape(3, 3).copy()
-        cloud = sample_object_cloud(model, 400, seed=0)
-        skin = SkinModel(cloud.points[None], cloud.area, SkinConfig(threshold_noise=0.0), seed=0)
+        skin = make_skin(model, WorldConfig.n_points, 0)
+        reset_skin_noise(skin, 0)
         rots = Rotation.from_quat(QU[kt][:, [1, 2, 3, 0]]).as_matrix()
         n_t = len(tt)
-        S = skin.continuous(P[kt], rots, np.tile(pad_pos, (n_t, 1)), np.tile(pad_rot, (n_t, 1, 1)), V[kt, :3],
-                            np.einsum("nij,nj->ni", rots, V[kt, 3:]), env_ids=np.zeros(n_t, np.int64))
+        pk, qk, tk = P[kt], QU[kt], T[kt]
+        h = np.maximum(np.diff(np.concatenate([[T[0]], tk])), T[1] - T[0])
+        pp, qp = np.vstack([P[:1], pk[:-1]]), np.vstack([QU[:1], qk[:-1]])
+        lin = (pk - pp) / h[:, None]
+        ang = np.array([angular_velocity(qp[i], qk[i], h[i]) for i in range(n_t)])
+        S = skin.continuous(pk, rots, np.tile(pad_pos, (n_t, 1)), np.tile(pad_rot, (n_t, 1, 1)), lin, ang,
+                            env_ids=np.zeros(n_t, np.int64))
+        fm = FieldModel(FieldModelConfig(noise_t=[0.0, 0.0, 0.0]), seed=0)
+        clean = np.stack([fm.sample(S[i].astype(np.float64))[0] for i in range(n_t)])
         fm = FieldModel(seed=seed)
-        clean = fm.signal_field(S)
         fld = _sensor_effects(clean, tt, effects)
         fld = fld + np.asarray(fm.cfg.noise_t) * rng.standard_normal(fld.shape)
         rec.t_tac, rec.field = tt, fld

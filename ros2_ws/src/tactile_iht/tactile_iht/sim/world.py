@@ -138,6 +138,19 @@ class Tick:
     pose: PoseSample | None = None
 
 
+def make_skin(model: mujoco.MjModel, n_points: int, seed: int) -> SkinModel:
+    """The world's skin model: n_points surface points of the object (seed), the s3_axis skin with
+    its threshold noise. The mismatch tool builds its tactile model with this, not a copy."""
+    cloud = sample_object_cloud(model, int(n_points), seed=seed)
+    return SkinModel(cloud.points[None], np.array([cloud.area]), SkinConfig(modality="s3_axis"), seed=seed)
+
+
+def reset_skin_noise(skin: SkinModel, episode_seed: int) -> None:
+    """The episode's threshold (and flip) noise: episode k of a world with seed s uses s + k."""
+    skin.rng = np.random.default_rng([int(episode_seed), 1])
+    skin.resample_noise()
+
+
 def _field_model():
     """The drivers' field model (raw mode), imported lazily so tactile mode never needs it."""
     from ..tactile.field_model import FieldModel, FieldModelConfig
@@ -163,9 +176,7 @@ class World:
         a = self.idx.act_hand   # the PD actuator parameters, restored for the grasp in torque mode
         self._pd_params = (self.model.actuator_gainprm[a].copy(), self.model.actuator_biasprm[a].copy(),
                            self.model.actuator_forcerange[a].copy(), self.model.actuator_ctrllimited[a].copy())
-        cloud = sample_object_cloud(self.model, int(self.cfg.n_points), seed=self.cfg.seed)
-        self.skin = SkinModel(cloud.points[None], np.array([cloud.area]), SkinConfig(modality="s3_axis"),
-                              seed=self.cfg.seed)
+        self.skin = make_skin(self.model, self.cfg.n_points, self.cfg.seed)
         self.field = None
         self._field_noise = None
         if self.cfg.tactile_mode == "raw":
@@ -193,8 +204,7 @@ class World:
         self.episode += 1
         s = self.cfg.seed + self.episode if seed is None else int(seed)
         self.rng = np.random.default_rng(s)
-        self.skin.rng = np.random.default_rng([s, 1])
-        self.skin.resample_noise()
+        reset_skin_noise(self.skin, s)
         if self.field is not None:
             self.field.reset(s)
         self._set_actuation("position")
@@ -270,11 +280,14 @@ class World:
         if self.sensor is not None:   # the overlay's joint sensor: backlash, delay
             j = tick.joints
             j.q, j.qd, j.tau = self.sensor.joints(t, j.q, j.qd, j.tau)
-        if self._due(n, C.RESKIN_HZ, self.dt):
+        due_tac, due_pose = self._due(n, C.RESKIN_HZ, self.dt), self._due(n, C.MOCAP_HZ, self.dt)
+        if due_tac or due_pose:   # mj_step leaves the body poses of t - dt: the samples are of t
+            mujoco.mj_kinematics(self.model, self.data)
+        if due_tac:
             tick.tactile = self.sense(t)
             if self.sensor is not None and tick.tactile.field is not None:
                 tick.tactile.field = self.sensor.field(t, tick.tactile.field)
-        if self._due(n, C.MOCAP_HZ, self.dt):
+        if due_pose:
             b = ix.obj_body
             tick.pose = PoseSample(t, d.xpos[b].copy(), d.xquat[b].copy())
         return tick
