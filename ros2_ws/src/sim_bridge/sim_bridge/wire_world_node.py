@@ -97,7 +97,12 @@ class WireWorldNode(Node):
         import sys
         from tactile_iht.hw.allegro_hand import apply_realtime
         sys.setswitchinterval(c.gil_switch_interval_s)
-        rt_error = apply_realtime(c.realtime_priority, -1)   # before any thread starts: they inherit it
+        rt_error = apply_realtime(c.realtime_priority, -1)   # before the world's threads start: they inherit it
+        if c.realtime_priority == 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
         if rt_error:
             self.get_logger().warning(rt_error)
         from tactile_iht.hw.can_transport import PythonCanTransport
@@ -141,9 +146,12 @@ class WireWorldNode(Node):
         return response
 
     # ------------------------------------------------------------------------ physics thread
-    # The physics thread only queues (stamp, data): publishing there would let it wait on a lock
-    # of the DDS threads, which run at normal priority (seen: 0.2 s stalls of the real-time
-    # physics, hence of the CAN feedback, on the loaded machine). The publisher thread sends.
+    # The physics thread only queues (stamp, data); the publisher thread (same priority) sends.
+    # Every thread of this process, DDS's included, runs at realtime_priority (main() applies it
+    # before rclpy starts): a normal-priority thread holding the GIL or a DDS lock and preempted
+    # by other load stalled the physics, hence the CAN feedback, for 0.1-0.2 s on this machine
+    # (the driver's 100 ms watchdog tripped), first with DDS threads at normal priority, then
+    # with this thread.
     def _on_pose(self, pose, now: float) -> None:
         self._outq.append(("pose", now + self._wall_offset, pose))
         self._out_ev.set()
@@ -155,11 +163,6 @@ class WireWorldNode(Node):
             self._out_ev.set()
 
     def _publisher(self) -> None:
-        import os as _os
-        try:
-            _os.sched_setscheduler(0, _os.SCHED_OTHER, _os.sched_param(0))   # this thread only
-        except OSError:
-            pass
         while not self._closed.is_set():
             self._out_ev.wait(0.05)
             self._out_ev.clear()
@@ -225,8 +228,24 @@ class WireWorldNode(Node):
         w.stop()
 
 
+def _priority_from_args(argv: list[str]) -> int:
+    """realtime_priority as given on the command line (-p realtime_priority:=N), else the default:
+    known before rclpy creates its threads, so that they inherit it (the node applies the
+    configured value again; a params-file value only reaches the threads created after it)."""
+    for i, a in enumerate(argv):
+        if a.startswith("realtime_priority:=") and i > 0 and argv[i - 1] in ("-p", "--param"):
+            try:
+                return int(a.split(":=", 1)[1])
+            except ValueError:
+                return 0   # the node then refuses the value in one line
+    return int(WireWorldNodeConfig.__dataclass_fields__["realtime_priority"].default)
+
+
 def main(args=None) -> int:
+    import sys
     from iht_ros.rosutil import run_node
+    from tactile_iht.hw.allegro_hand import apply_realtime
+    apply_realtime(_priority_from_args(list(sys.argv if args is None else args)), -1)
     return run_node(WireWorldNode, args)
 
 
