@@ -6,8 +6,8 @@ Subscribes /allegro/joint_cmd (by joint name, reliable depth 1). Publishes /alle
 (std_srvs/Trigger; ~/start ends the hold of `start_on_request`).
 
 /sim/joint_target (JointState, reliable, depth 100): the targets the PD holds, stamped
-with the sim time from which they act: the episode's initial (grasp) target at its t = 0, then
-each command at the physics step it took effect (its arrival, not its stamp: in real time a
+with the sim time from which they act: at every 1/20 s control boundary (the episode's initial
+grasp target at its t = 0) and each command at the physics step it took effect (its arrival, not its stamp: in real time a
 command arrives 1-4 steps after the boundary it is stamped with, and in lockstep the first,
 off-boundary ramp command waits for the next boundary). The mismatch tool replays these.
 
@@ -205,7 +205,6 @@ class SimNode(Node):
                                            (self.cfg.start_on_request and not self._start_req.is_set())):
             self.pub_clock.publish(Clock(clock=stamp_from_seconds(0.0)))
             time.sleep(0.05)
-        self._publish_target()   # the episode's initial (grasp) target, acting from t = 0
         deadline = time.monotonic()
         last_diag = deadline
         last_counts = dict(self._counts)
@@ -217,12 +216,12 @@ class SimNode(Node):
                     self._cmd = None
                 self._reset_req.clear()
                 self._reset_done.set()
-                self._publish_target()
             with self._lock:
                 cmd, self._cmd = self._cmd, None
             if cmd is not None:
                 self.world.set_target(cmd)  # joint_vector already rejected non-finite values
-                self._publish_target()
+            if cmd is not None or self.world.n_step % C.SUBSTEPS == 0:
+                self._publish_target()   # on every change and at every control boundary (t = 0 included)
             t0 = time.perf_counter()
             tick = self.world.step()
             try:

@@ -9,6 +9,20 @@ from .. import constants as C
 from .recording import Recording, RecordingError
 
 
+def _resent(stamp_ns: np.ndarray, *arrays: np.ndarray) -> np.ndarray:
+    """Mask of the samples to keep: a sample with the stamp and content of the one before it is a
+    re-send (sim_node in lockstep re-sends its latest samples, same stamps, while it waits for the
+    policy's first command), not a new sample."""
+    keep = np.ones(len(stamp_ns), bool)
+    if len(stamp_ns) > 1:
+        same = np.diff(np.asarray(stamp_ns, np.int64)) == 0
+        for a in arrays:
+            a = np.asarray(a, float).reshape(len(stamp_ns), -1)
+            same &= np.all((a[1:] == a[:-1]) | (np.isnan(a[1:]) & np.isnan(a[:-1])), axis=1)
+        keep[1:] = ~same
+    return keep
+
+
 def from_bag(path: str | Path) -> Recording:
     from ..io import BagError, read_bag
     try:
@@ -27,15 +41,19 @@ def from_bag(path: str | Path) -> Recording:
     ns0 = int(js.stamp_ns[0]) if len(js) else 0
     to_s = lambda ns: (np.asarray(ns, np.int64) - ns0) * 1e-9   # integer offset first: float64 keeps ns
     t0 = 0.0
+    k = _resent(js.stamp_ns, js.position, js.velocity, js.effort)
     rec = Recording(name=Path(path).stem, t_cmd=to_s(cmd.stamp_ns) - t0, q_cmd=cmd.position,
-                    t_js=to_s(js.stamp_ns) - t0, q=js.position, qd=js.velocity, effort=js.effort,
+                    t_js=to_s(js.stamp_ns[k]) - t0, q=js.position[k], qd=js.velocity[k], effort=js.effort[k],
                     joint_names=tuple(js.names) or C.JOINT_NAMES, meta=labels)
     if C.TOPIC_OBJECT_POSE in bag:
         p = bag.pose(C.TOPIC_OBJECT_POSE)
-        rec.t_pose, rec.obj_pos, rec.obj_quat = to_s(p.stamp_ns) - t0, p.position, p.quat_wxyz
+        k = _resent(p.stamp_ns, p.position, p.quat_wxyz)
+        rec.t_pose, rec.obj_pos, rec.obj_quat = to_s(p.stamp_ns[k]) - t0, p.position[k], p.quat_wxyz[k]
     if C.TOPIC_RESKIN_RAW in bag:
         c = bag.cloud(C.TOPIC_RESKIN_RAW)
-        rec.t_tac, rec.field = to_s(c.stamp_ns) - t0, c.field("bx", "by", "bz")
+        f = c.field("bx", "by", "bz")
+        k = _resent(c.stamp_ns, f)
+        rec.t_tac, rec.field = to_s(c.stamp_ns[k]) - t0, f[k]
     return rec
 
 
