@@ -331,3 +331,32 @@ def test_a_bag_that_does_not_hold_its_counts_is_an_error_not_a_note(tmp_path):
     assert errors and not any("bag note" in ln and "metadata.yaml says" in ln for ln in lines), lines
     metrics, errors, lines, total = run_dir("closing", closing_total=12345)
     assert errors == [f"recorder_node's closing line says 12345 messages, metadata.yaml {total}"], errors
+
+
+def test_a_killed_recorders_bag_is_reindexed_and_reported(tmp_path):
+    """sim_graph.recover_killed_bag, which the supervisor calls when it had to SIGKILL
+    recorder_node: the bag becomes readable by rosbags (metadata.yaml written) and the loss is
+    an ERROR line."""
+    import textwrap
+    from rosbags.rosbag2 import Reader
+    from iht_bringup.sim_graph import recover_killed_bag
+    bag = tmp_path / "bag"
+    code = textwrap.dedent(f"""
+        import os
+        from tactile_iht.io import BagWriter, qos_dict, synth
+        w = BagWriter({str(bag)!r}, flush_interval_s=1000)
+        w.add_topic('/clock', 'rosgraph_msgs/msg/Clock', [qos_dict('best_effort', depth=1)])
+        for k in range(300):
+            w.write('/clock', synth.clock_cdr(k), 1_700_000_000_000_000_000 + k)
+            if k == 199:
+                w.flush()
+        os._exit(0)   # killed: no close
+    """)
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+    assert not (bag / "metadata.yaml").exists()
+    lines = []
+    errors = recover_killed_bag(bag, echo=lines.append)
+    assert len(errors) == 1 and "recorder_node was killed" in errors[0] and "reindexed" in errors[0], errors
+    assert lines == [f"[sim_graph] ERROR: {errors[0]}"]
+    with Reader(bag) as r:
+        assert r.message_count == 200

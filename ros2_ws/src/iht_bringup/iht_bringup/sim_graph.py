@@ -503,6 +503,8 @@ def run(a: argparse.Namespace, echo=print) -> int:
         line = f"{n} exited with code {c}: {last_error_line(sup.log_path(n))}"
         errors.append(line)
         echo(f"[sim_graph] ERROR: {line}")
+    if a.record and (codes.get("recorder_node") or 0) < 0:
+        errors += recover_killed_bag(out / "bag", echo)
     t_start = monitor.first_stamp(C.TOPIC_POLICY_ACTION) if monitor.count(C.TOPIC_POLICY_ACTION) else None
     t_end = t_start + a.episode_s if t_start is not None and a.duration is None and reason else None
     summary: dict = {"policy_first_action_s": t_start, "episode_end_s": t_end}
@@ -614,6 +616,24 @@ def recorder_closing_count(log_path: Path) -> int | None:
     except OSError:
         return None
     return int(m[-1]) if m else None
+
+
+def recover_killed_bag(bag: Path, echo=print) -> list[str]:
+    """recorder_node was killed (it did not stop within --stop-timeout): make its bag readable by
+    standard tools (tactile_iht.io.reindex: the complete records kept, metadata.yaml written) and
+    say so. Returns the error lines (a killed recorder loses what it had not flushed)."""
+    from tactile_iht.io import BagError
+    from tactile_iht.io.reindex import reindex_bag
+    if not bag.exists():
+        return []
+    try:
+        result = reindex_bag(bag)
+    except BagError as e:
+        line = f"recorder_node was killed and its bag {bag} cannot be reindexed: {e}"
+    else:
+        line = (f"recorder_node was killed; the messages it had not flushed are lost; reindexed: {result.line()}")
+    echo(f"[sim_graph] ERROR: {line}")
+    return [line]
 
 
 def check_bag(bag: Path, recorder_log: Path | None = None) -> list[str]:
