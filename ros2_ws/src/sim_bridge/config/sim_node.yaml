@@ -18,3 +18,5 @@ sim_node:
     publish_model_signs: true   # raw mode: skin-model signs on /sim/reskin/model_tactile
     lockstep: false             # true: wait for the policy at each 1/20 s boundary (use with real_time_factor 0)
     lockstep_timeout_s: 1.0
+    encoder_ticks: true         # joint positions in whole encoder ticks, as the hand reports them; false = exact
+    mocap_noise: true           # /object/pose with motion-capture noise (0.1 mm, 2 mrad); false = exact

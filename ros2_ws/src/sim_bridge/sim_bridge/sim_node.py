@@ -38,6 +38,8 @@ from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, TARGET_QOS, J
                                  declare_config, joint_state_msg, joint_vector, raw_cloud, seconds_from_stamp,
                                  stamp_from_seconds,
                                  tactile_cloud)
+from tactile_iht.hw.allegro_can import rad_to_ticks, ticks_to_rad
+from tactile_iht.hw.wire_world import MocapNoise
 from tactile_iht.sim.world import World, WorldConfig
 from tactile_iht.transforms import wxyz_to_xyzw
 
@@ -66,6 +68,12 @@ class SimNodeConfig(WorldConfig):
     60 s, then up to lockstep_timeout_s): the policy sees every step even as fast as possible."""
     lockstep_timeout_s: float = 1.0
     """Wall seconds to wait for a command at a boundary before stepping on (counted in diagnostics)."""
+    encoder_ticks: bool = True
+    """Publish joint positions in whole encoder ticks (C.RAD_PER_TICK, 8.9e-5 rad), as the Allegro's CAN
+    position reports carry them (hw.allegro_can); False: the simulator's exact angles."""
+    mocap_noise: bool = True
+    """Add motion-capture white noise to /object/pose (hw.wire_world.MocapNoise: 0.1 mm and 2 mrad per
+    axis; seeded by `seed`), as the robot's mocap sends it; False: the simulator's exact pose."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -113,6 +121,8 @@ class SimNode(Node):
         self._stop = threading.Event()
         self._clock_base = 0.0  # sim time of earlier episodes: /clock never goes backwards
         self._counts = {"joint_states": 0, "tactile": 0, "pose": 0, "cmds": 0}
+        self._mocap = MocapNoise() if self.cfg.mocap_noise else None
+        self._mocap_rng = np.random.default_rng([int(self.cfg.seed), 2])
         self._step_s: deque[float] = deque(maxlen=600)
         self._overruns = 0
         g = self.world.grasp
@@ -170,6 +180,8 @@ class SimNode(Node):
                 self.pub_model.publish(tactile_cloud(stamp, s.clean_signs))
             self._counts["tactile"] += 1
         if tick.pose is not None:
+            if self._mocap is not None:   # what the robot's motion capture would report
+                tick.pose = self._mocap.apply(tick.pose, self._mocap_rng)
             p = PoseStamped()
             p.header.stamp = stamp
             p.header.frame_id = C.FRAME_WORLD
@@ -182,7 +194,8 @@ class SimNode(Node):
         # Joint state, then /clock, last: the policy ticks on the first of them that reaches a
         # control boundary, and finds every other sample stamped with this step already sent.
         j = tick.joints
-        js = joint_state_msg(stamp, j.q, j.qd, j.tau)
+        q = ticks_to_rad(rad_to_ticks(j.q)) if self.cfg.encoder_ticks else j.q   # the encoder's resolution
+        js = joint_state_msg(stamp, q, j.qd, j.tau)
         self.pub_js.publish(js)
         self._counts["joint_states"] += 1
         clock = Clock(clock=stamp)

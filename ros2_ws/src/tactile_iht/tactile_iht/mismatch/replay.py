@@ -35,7 +35,8 @@ V0 = 0.02            # rad/s: the tool's Coulomb regularisation velocity
 DORMANT_MASS = 1e-6  # kg
 DORMANT_HZ = 30.0    # a dormant internal mass sits on a stiff spring (never reaches its travel limit)
 PREROLL_S = 0.2
-SIM_START_TOL = 1e-6  # rad: a recording whose first joint sample is the simulator's start within this
+SIM_START_TOL = 0.5 * C.RAD_PER_TICK + 1e-9  # rad: a recording whose first joint sample is the simulator's
+                      # start within half an encoder tick (sim_node reports ticks by default)
 STAMP_TOL = 1e-6      # s: a command stamped within this of a physics step's start acts from that step
                       # (stamps are integer ns, the grid is float: 0.05 s - 1/300 s is 46666667 ns)
 
