@@ -401,6 +401,9 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
     progress(f"[mismatch] replaying {len(train)} training + {len(held)} held-out recordings")
     prob = Problem([Channel(Replayer(cfg, r)) for r in train], [Channel(Replayer(cfg, r)) for r in held])
     res.problem = prob
+    for c in prob.train + prob.held:   # replayed from the simulator's exact start: its motion is known
+        if c.rep.sim_start:
+            res.warnings = [w for w in res.warnings if not w.startswith(f"{c.rec.name}: the object is moving")]
     has_obj = all(c.rec.has_object for c in prob.train)
     has_tac = all(c.rec.has_tactile for c in prob.train)
     base = State()
