@@ -111,7 +111,7 @@ class BinarizerNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(BinarizerNode, args)
+    return run_node(BinarizerNode, args, deferred_stop=True)   # a stop never cuts a callback short
 
 
 if __name__ == "__main__":

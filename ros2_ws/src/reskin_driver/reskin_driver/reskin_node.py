@@ -95,7 +95,7 @@ class ReskinNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(ReskinNode, args)
+    return run_node(ReskinNode, args, deferred_stop=True)   # the reader thread stops before the context goes
 
 
 if __name__ == "__main__":
