@@ -1,6 +1,8 @@
 """Runs inside a private network namespace (see test_allegro_node.py): the Allegro emulator and
-allegro_node as separate processes over python-can udp_multicast, driven through ROS topics from
-here. Prints one JSON line with what it measured."""
+allegro_node (shipped defaults) as separate processes over python-can udp_multicast, driven
+through ROS topics from here. The emulator reports hand-info status 0x04 (a warning bit) and the
+captured 246 deg C temperature glitch from the start, and stops reporting positions for 40 ms
+every 2 s (late feedback, not a dead bus). Prints one JSON line with what it measured."""
 import json
 import os
 import signal
@@ -21,11 +23,12 @@ def main(work: str, port: int, node_exe: str) -> None:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     emu_log = os.path.join(work, "emu.json")
     emu = _popen([sys.executable, "-m", "tactile_iht.hw.allegro_emulator", "--interface", "udp_multicast",
-                            "--port", str(port), "--log", emu_log], env=env,
+                            "--port", str(port), "--log", emu_log, "--fault", "status@0:4", "--fault", "overtemp@0:246"]
+                           + [x for t in range(3, 17, 2) for x in ("--fault", f"stall@{t}:0.04")], env=env,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     node_p = _popen([node_exe, "--ros-args", "-p", "can_interface:=udp_multicast",
                                "-p", "can_channel:=239.74.163.2", "-p", f"can_udp_port:={port}",
-                               "-p", "retry_s:=0.5", "-p", "feedback_timeout_s:=0.2"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                               "-p", "retry_s:=0.5"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rclpy.init()
     node = rclpy.create_node("allegro_graph_check")
     states, diags = [], []
@@ -78,6 +81,8 @@ def main(work: str, port: int, node_exe: str) -> None:
             for d in diags for st in d.status if "allegro_node" in st.name]
     out["diag_last"] = vals[-1] if vals else {}
     out["stale_seen"] = any("stale" in v["_msg"] for v in vals)
+    out["late_seen"] = any("feedback late" in v["_msg"] for v in vals)
+    out["diag_levels"] = [v["_level"] for v in vals]
     out["err_when_stale"] = float(np.abs(joint_vector(states[-1][1], "position") - target).max())
     t_term = time.monotonic()
     node_p.send_signal(signal.SIGTERM)

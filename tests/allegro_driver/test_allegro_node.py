@@ -1,11 +1,12 @@
 """allegro_node end to end against the Allegro emulator in separate processes, over python-can
-udp_multicast inside a private network namespace (unshare -n): bring-up without a lifecycle
-manager, PD tracking of by-name targets, bad commands rejected, command staleness, and the
-SIGTERM shutdown sequence zero torque -> System OFF -> period 0 seen on the wire.
+udp_multicast inside a private network namespace (unshare -n), with the shipped parameters:
+bring-up without a lifecycle manager, PD tracking of by-name targets, bad commands rejected,
+command staleness, warnings in /diagnostics (hand status warning bit, implausible temperature,
+40 ms feedback gaps: WARN, never a fault), and the SIGTERM shutdown sequence zero torque ->
+System OFF -> period 0 seen on the wire.
 
-feedback_timeout_s is relaxed to 200 ms and the loop rate only sanity-checked here: with the
-emulator, the node, this test and other jobs sharing two cores, position-frame gaps above the 10 ms
-default happen; benchmarks/drivers_pd_loop.py measures rate, jitter and gaps."""
+The loop rate is only sanity-checked here (the emulator, the node, this test and other jobs
+share two cores); benchmarks/drivers_pd_loop.py measures rate, jitter and gaps."""
 import json
 import os
 import shutil
@@ -41,6 +42,14 @@ def test_allegro_node_against_emulator(tmp_path):
     assert r["err_after_bad"] < 0.05, r
     assert int(r["diag_last"]["rejected_commands"]) == 3, r["diag_last"]
     assert r["stale_seen"] and r["err_when_stale"] < 0.05, r["diag_last"]   # hold: still at the last target
+    # warnings, not faults: the 40 ms gaps (feedback_warn_s 10 ms < 40 ms < feedback_timeout_s 100 ms),
+    # the status warning bit and the 246 deg C glitch; every message after bring-up is WARN
+    d = r["diag_last"]
+    assert d["_level"] == 1 and 2 not in r["diag_levels"][-3:], (r["diag_levels"], d["_msg"])
+    assert "status warning bits 0x04" in d["_msg"] and "bit 2" in d["_msg"], d["_msg"]
+    assert "implausible temperature" in d["_msg"] and "246 deg C" in d["_msg"], d["_msg"]
+    assert int(d["status_warnings"]) >= 1 and int(d["temperature_glitches"]) >= 1, d
+    assert r["late_seen"] and int(d["feedback_late"]) >= 1 and d["fault"] == "", d
     assert r["node_rc"] == 0 and "Traceback" not in r["node_out"], r["node_out"]
     tail = r["emu_tail"]
     names = [e[0] for e in tail]

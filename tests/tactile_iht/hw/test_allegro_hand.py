@@ -1,5 +1,11 @@
 """The Allegro driver logic against the wire-level emulator on a python-can virtual bus
-(in-process): lifecycle, the PD, and each safety bound (the test measures the bound)."""
+(in-process): lifecycle, the PD, and each safety bound (the test measures the bound).
+
+The watchdog, status-bit and temperature tests run with the shipped defaults (``rig(shipped=True)``:
+``AllegroConfig()`` exactly). The others are not about the feedback watchdog and set its dead
+bound to the largest allowed value, 0.2 s: in one process with the emulator, at nice 19 beside
+load average 10+, the test process is sometimes starved past 100 ms (seen in 2 of 4 runs), and
+that dead-bus fault would fail a test about something else."""
 import itertools
 import sys
 import time
@@ -35,12 +41,10 @@ def rig():
     sys.setswitchinterval(0.0005)
     made = []
 
-    def make(emulate=True, **kw):
+    def make(emulate=True, shipped=False, **kw):
         ch = f"hand{next(_chan)}"
         emu = AllegroEmulator(PythonCanTransport("virtual", ch)).start() if emulate else None
-        # In-process the emulator competes for the GIL (and the machine is shared): the feedback
-        # bound is relaxed unless a test is about it; the benchmark measures real gaps.
-        cfg = AllegroConfig(can_interface="virtual", can_channel=ch, **{"feedback_timeout_s": 0.2, **kw})
+        cfg = AllegroConfig(can_interface="virtual", can_channel=ch, **({} if shipped else {"feedback_timeout_s": 0.2}), **kw)
         states = []
         box = {}
 
@@ -178,6 +182,7 @@ def test_command_staleness(rig, action):
     assert hand.state == "active", hand.fault_reason
     t_stale = time.monotonic()
     assert t_stale - t_last <= 0.15 + 2 * TICK + 0.05
+    print(f"\n[measured] no command: stale after {1e3 * (t_stale - t_last):.1f} ms ({action})")
     time.sleep(0.05)
     pwm = [e for e in emu.events if e[1] == "torque" and e[0] > t_stale + 2 * TICK]
     if action == "hold":
@@ -206,60 +211,154 @@ def _assert_safe_stop(emu, since, bound):
     return off[0] - since
 
 
-def test_feedback_stall_zero_torque_and_off_within_bound(rig):
-    hand, emu, _, _ = rig(feedback_timeout_s=0.05)
+def _torques(emu, t_from, t_to):
+    return [np.asarray(p) for t, n, p in emu.events if n == "torque" and t_from <= t <= t_to]
+
+
+def test_late_feedback_is_degraded_and_held_not_a_fault(rig):
+    # Shipped defaults: feedback_warn_s 10 ms, feedback_timeout_s 100 ms. A 33 ms gap (what a
+    # loaded machine produced) latched a fault with the old single 10 ms bound.
+    hand, emu, states, _ = rig(shipped=True)
+    assert hand.cfg == AllegroConfig(can_interface="virtual", can_channel=hand.cfg.can_channel)
+    hand.configure(); hand.activate()
+    time.sleep(0.2)
+    assert hand.state == "active", hand.fault_reason
+    goal = hand.q.copy(); goal[1] += 0.5      # a ramp in progress (3 rad/s): the target moves every tick
+    hand.set_command(goal)
+    time.sleep(0.03)
+    wall = time.time() - time.monotonic()
+    t0 = time.monotonic()
+    emu.inject("stall", 0.033)
+    # from 10 ms + a tick (getattr: this test also runs against the previous driver, which had none)
+    wait(lambda: getattr(hand, "degraded", False) or hand.state != "active", 0.1)
+    t_deg = time.monotonic()
+    assert hand.state == "active", hand.fault_reason            # not latched ...
+    level, msg = hand.health()
+    assert level == "warn" and "feedback late now" in msg, msg  # ... but DEGRADED
+    wait(lambda: hand.counters["feedback_late"] >= 1 or hand.state != "active", 0.2)
+    time.sleep(0.1)
+    assert hand.state == "active", hand.fault_reason
+    # held while degraded: the target waited and the same torque went out every tick. Every torque
+    # frame the emulator got after DEGRADED was seen and before the stall's end is the held one (or
+    # the last tick's before it, which is the same torque). No joint state with old positions.
+    held = [np.asarray(p) for t, n, p in emu.events if n == "torque" and t_deg <= t < t0 + 0.033]
+    lo, hi = t_deg, t0 + 0.032
+    assert len(held) >= 2 and np.any(held[0] != 0), held
+    assert all(np.array_equal(h, held[0]) for h in held), held
+    before = [s for s in states if s.stamp < t0 + wall]
+    assert not [s for s in states if lo + wall <= s.stamp <= hi + wall]
+    gap = max(b.stamp - a.stamp for a, b in zip(states, states[1:]) if a.stamp >= t0 - 0.01 + wall)
+    # recovered: the ramp went on; the late set was counted with its gap and WARN names it
+    assert states[-1].target[1] > before[-1].target[1] + 0.1
+    level, msg = hand.health()
+    assert level == "warn" and "feedback late" in msg and hand.counters["feedback_late"] >= 1, msg
+    longest = hand.stats()["feedback_gap_longest_ms"]
+    assert 25.0 < longest < 1e3 * hand.cfg.feedback_timeout_s == 100.0
+    assert not any(n == "system_off" for _, n, _ in events(emu, t0))
+    print(f"\n[measured] 33 ms stall: no fault; longest feedback gap {longest:.1f} ms, {len(held)} held "
+          f"torque sets, joint_states gap {1e3 * gap:.1f} ms")
+
+
+def test_dead_feedback_zero_torque_and_off_within_bound(rig):
+    # The safe-state guarantee with the shipped defaults: no full set for feedback_timeout_s
+    # (100 ms) -> zero torque, System OFF; DEGRADED (WARN) before, from feedback_warn_s (10 ms).
+    hand, emu, _, _ = rig(shipped=True)
     hand.configure(); hand.activate()
     time.sleep(0.2)
     assert hand.state == "active", hand.fault_reason
     t0 = time.monotonic()
-    emu.inject("stall", 0.3)
-    # bound: feedback_timeout_s + the last position period + one PD tick (+ in-process slack)
-    _assert_safe_stop(emu, t0, 0.05 + 0.003 + TICK + 0.03)
-    assert hand.state == "fault" and "feedback stale" in hand.fault_reason
+    emu.inject("stall", 0.5)
+    wait(lambda: getattr(hand, "degraded", False) or hand.state != "active", 0.1)
+    assert hand.state == "active" and hand.health()[0] == "warn", hand.fault_reason
+    # bound: feedback_timeout_s + the last position period + one PD tick (+ in-process slack);
+    # not before feedback_timeout_s less one position period (the last set came before t0)
+    t_off = _assert_safe_stop(emu, t0, 0.1 + 0.003 + TICK + 0.03)
+    assert t_off >= 0.1 - 0.003 - 0.001, t_off
+    assert hand.state == "fault" and "feedback dead" in hand.fault_reason
+    assert hand.health() == ("error", f"fault: {hand.fault_reason}")
+    print(f"\n[measured] dead feedback (0.5 s stall): System OFF after {1e3 * t_off:.1f} ms")
 
 
-def test_missing_finger_is_stale_feedback(rig):
-    hand, emu, _, _ = rig(feedback_timeout_s=0.05)
+def test_missing_finger_is_dead_feedback(rig):
+    hand, emu, _, _ = rig(shipped=True)
     hand.configure(); hand.activate()
     time.sleep(0.1)
     assert hand.state == "active", hand.fault_reason
     t0 = time.monotonic()
-    emu.inject("drop_finger", 2)
-    _assert_safe_stop(emu, t0, 0.05 + 0.003 + TICK + 0.03)
+    emu.inject("drop_finger", 2)       # for 1 s: the three others keep coming, no full set
+    t_off = _assert_safe_stop(emu, t0, 0.1 + 0.003 + TICK + 0.03)
+    assert t_off >= 0.1 - 0.003 - 0.001, t_off
+    assert "feedback dead" in hand.fault_reason
+    print(f"\n[measured] missing finger: System OFF after {1e3 * t_off:.1f} ms")
 
 
 @pytest.mark.parametrize("kind,arg,cfg,match", [
     ("foreign", 0, {}, "another transmitter"),
     ("error_frames", 20, {}, "error frames"),
-    ("status", 0x02, {"hand_info_period_s": 0.05}, "status fault bits"),
+    ("status", 0x02, {}, "status fault bits 0x02"),
+    ("status", 0x06, {}, "status fault bits 0x02"),        # a warning bit beside a fault bit: still a fault
     ("overtemp", 80.0, {"temperature_period_ms": 20}, "over-temperature"),
 ])
 def test_bus_and_hand_faults(rig, kind, arg, cfg, match):
-    hand, emu, _, _ = rig(**cfg)
+    hand, emu, _, _ = rig(shipped=kind == "status", **cfg)     # status fault bits: shipped defaults
     hand.configure(); hand.activate()
     time.sleep(0.1)
     assert hand.state == "active", hand.fault_reason
     t0 = time.monotonic()
     emu.inject(kind, arg)
     # foreign/error frames: one frame latency; status: one poll; temperature: two reports
-    bound = {"foreign": 0.03, "error_frames": 0.04, "status": 0.05 + 0.03, "overtemp": 2 * 0.02 + 0.03}[kind]
-    _assert_safe_stop(emu, t0, bound)
+    bound = {"foreign": 0.03, "error_frames": 0.04, "status": 1.0 + 0.05, "overtemp": 2 * 0.02 + 0.03}[kind]
+    t_off = _assert_safe_stop(emu, t0, bound)
     assert hand.state == "fault" and match in hand.fault_reason
+    print(f"\n[measured] {kind} {arg:g}: System OFF after {1e3 * t_off:.1f} ms")
 
 
-def test_implausible_temperature_is_a_glitch_not_a_fault(rig):
-    hand, emu, _, _ = rig(temperature_period_ms=20)
+def test_implausible_temperature_warns_with_count_and_value(rig):
+    # shipped defaults: temperatures every 1 s, plausible up to 150 deg C, hand info every 1 s
+    hand, emu, _, _ = rig(shipped=True)
     hand.configure(); hand.activate()
-    emu.inject("overtemp", 246.0)
-    time.sleep(0.2)
-    assert hand.state == "active" and hand.counters["temperature_glitches"] > 0
+    time.sleep(0.1)
+    assert "temperature" not in hand.health()[1]    # (a late set under load may warn already)
+    t0 = time.monotonic()
+    emu.inject("overtemp", 246.0)      # the captured glitch; sent at once, then every report
+    dt = wait(lambda: hand.counters["temperature_glitches"] >= 16 or hand.state != "active", 0.3)
+    assert hand.state == "active", hand.fault_reason
+    level, msg = hand.health()
+    assert level == "warn" and "implausible temperature" in msg and "246 deg C" in msg, msg
+    assert f"{hand.counters['temperature_glitches']} readings" in msg
+    assert hand.stats()["temperature_glitch_last_c"] == 246.0
+    # the next report and a hand-info poll (board 246 deg C too): counted, still no fault
+    wait(lambda: hand.counters["temperature_glitches"] >= 33 or hand.state != "active", 1.0 + 0.5)
+    assert hand.state == "active", hand.fault_reason
+    assert not any(n == "system_off" for _, n, _ in events(emu, t0))
+    print(f"\n[measured] 246 deg C: WARN after {1e3 * dt:.1f} ms (the report sent at once), no fault")
+
+
+def test_status_warning_bit_warns_names_the_bit_not_a_fault(rig):
+    # shipped defaults: status_warn_mask 0x04, status_fault_mask 0x1A, hand info every 1 s
+    hand, emu, _, _ = rig(shipped=True)
+    hand.configure(); hand.activate()
+    time.sleep(0.1)
+    assert "status" not in hand.health()[1] and hand.counters["status_warnings"] == 0
+    t0 = time.monotonic()
+    emu.inject("status", 0x04)
+    dt = wait(lambda: hand.counters["status_warnings"] >= 1 or hand.state != "active", 1.0 + 0.5)  # one poll
+    assert hand.state == "active", hand.fault_reason
+    level, msg = hand.health()
+    assert level == "warn" and "status warning bits 0x04" in msg and "bit 2" in msg, msg
+    assert "temperature throttle" in msg and "status 0x05" in msg, msg      # servo on + bit 2
+    wait(lambda: hand.counters["status_warnings"] >= 2 or hand.state != "active", 1.0 + 0.5)  # the next poll
+    assert hand.state == "active", hand.fault_reason
+    assert not any(n == "system_off" for _, n, _ in events(emu, t0))
+    print(f"\n[measured] status bit 2: WARN after {1e3 * dt:.0f} ms (next poll), no fault")
 
 
 def test_transmit_failures_fault(rig):
     hand, emu, _, box = rig()
     hand.configure(); hand.activate()
     box["t"].fail = True
-    wait(lambda: hand.state == "fault", 0.1)
+    dt = wait(lambda: hand.state == "fault", 0.1)
+    print(f"\n[measured] transmit failures: fault after {1e3 * dt:.1f} ms")
     assert "transmit failures" in hand.fault_reason and hand.counters["send_errors"] >= 3
     box["t"].fail = False
 
@@ -273,7 +372,8 @@ def test_exception_in_pd_thread_ends_safe(rig):
         raise RuntimeError("bug in a state callback")
     t0 = time.monotonic()
     hand._on_state = boom
-    _assert_safe_stop(emu, t0, 0.05)
+    t_off = _assert_safe_stop(emu, t0, 0.05)
+    print(f"\n[measured] exception in the PD thread: System OFF after {1e3 * t_off:.1f} ms")
     assert "bug in a state callback" in hand.fault_reason
 
 
@@ -314,6 +414,7 @@ def test_cleanup_after_fault_allows_reconfigure(rig):
 @pytest.mark.parametrize("kw,name", [
     ({"gains": {"kp": [100.0] * 16}}, "gains.kp"), ({"command_timeout_action": "drop"}, "command_timeout_action"),
     ({"unit_torque_limit": 1.5}, "unit_torque_limit"), ({"feedback_timeout_s": 0.002}, "feedback_timeout_s"),
+    ({"feedback_timeout_s": 0.5}, "feedback_timeout_s"), ({"feedback_warn_s": 0.002}, "feedback_warn_s"),
     ({"can_interface": "foo"}, "can_interface"), ({"pwm_limit": [2000.0] * 16}, "pwm_limit"),
     ({"command_timeout_s": float("nan")}, "command_timeout_s")])
 def test_bad_config_names_the_parameter(kw, name):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import gc
 import sys
+from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import Node as LifecycleNode
@@ -31,7 +32,17 @@ class AllegroNode(LifecycleNode):
         super().__init__("allegro_node")
         self.cfg = declare_config(self, AllegroConfig)
         sys.setswitchinterval(self.cfg.gil_switch_interval_s)
-        rt_error = apply_realtime(self.cfg.realtime_priority, self.cfg.cpu)   # before any thread starts
+        # The executor (this thread, and what it starts) runs one SCHED_FIFO level below the driver's
+        # receive and PD threads (they raise themselves to realtime_priority): still above every
+        # normal process, but its work (logging, diagnostics, lifecycle) cannot keep the CPU from
+        # them. At equal FIFO priority on one CPU it did: the first rclpy log call (~30 ms)
+        # delayed a full position set by 28-35 ms right after configure, in every real-time run.
+        p = self.cfg.realtime_priority
+        rt_error = apply_realtime(p - 1 if p > 1 else p, self.cfg.cpu)   # before any thread starts
+        # Driver threads never call rclpy logging (~0.6 ms a call, ~30 ms the first): their messages
+        # wait in this queue for the executor. The first call is paid here, before any thread runs.
+        self._log_queue: deque[tuple[str, str]] = deque(maxlen=100)
+        self.get_logger().info(f"allegro_node on {self.cfg.can_interface}:{self.cfg.can_channel}")
         if rt_error:
             self.get_logger().warning(rt_error)
         self.hand = AllegroHand(self.cfg, self._transport, on_state=self._publish_state, log=self._log)
@@ -39,6 +50,7 @@ class AllegroNode(LifecycleNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, 10)
         self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
         self.create_timer(self.cfg.diagnostics_period_s, self._diagnostics)
+        self.create_timer(0.05, self._drain_log)
         self._last_cfg_error = ""
         # Everything allocated so far (rclpy, numpy, mujoco-free imports) leaves the collector's
         # view before any driver thread runs, so a full collection cannot stall the PD thread.
@@ -54,14 +66,19 @@ class AllegroNode(LifecycleNode):
         return PythonCanTransport(c.can_interface, c.can_channel, c.can_bitrate, **kw)
 
     def _log(self, level: str, msg: str) -> None:
+        self._log_queue.append((level, msg))     # any thread; emitted by _drain_log on the executor
+
+    def _drain_log(self) -> None:
         # one call site per severity: rclpy refuses a call site whose severity changes
         lg = self.get_logger()
-        if level == "error":
-            lg.error(msg, throttle_duration_sec=2.0)
-        elif level == "warn":
-            lg.warning(msg, throttle_duration_sec=2.0)
-        else:
-            lg.info(msg)
+        while self._log_queue:
+            level, msg = self._log_queue.popleft()
+            if level == "error":
+                lg.error(msg, throttle_duration_sec=2.0)
+            elif level == "warn":
+                lg.warning(msg, throttle_duration_sec=2.0)
+            else:
+                lg.info(msg)
 
     # --- lifecycle -------------------------------------------------------------------------
     def _lifecycle_state(self) -> str:
@@ -118,6 +135,7 @@ class AllegroNode(LifecycleNode):
 
     def close(self) -> None:
         self.hand.close()
+        self._drain_log()
 
     # --- topics ----------------------------------------------------------------------------
     def _on_cmd(self, msg: JointState) -> None:
@@ -140,14 +158,10 @@ class AllegroNode(LifecycleNode):
         s = self.hand.stats()
         st = DiagnosticStatus(name=f"{self.get_name()}: Allegro V4 {self.cfg.can_interface}:{self.cfg.can_channel}",
                               hardware_id=str(s.get("serial", self.cfg.can_channel)))
-        if s["state"] == AllegroHand.FAULT:
-            st.level, st.message = DiagnosticStatus.ERROR, f"fault: {s['fault']}"
-        elif s["state"] == AllegroHand.UNCONFIGURED:
-            st.level, st.message = DiagnosticStatus.ERROR, f"not configured: {self._last_cfg_error or 'waiting'}"
-        elif s["command_stale"]:
-            st.level, st.message = DiagnosticStatus.WARN, f"command stale ({self.cfg.command_timeout_action})"
-        else:
-            st.level, st.message = DiagnosticStatus.OK, s["state"]
+        level, st.message = self.hand.health()
+        st.level = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN}.get(level, DiagnosticStatus.ERROR)
+        if s["state"] == AllegroHand.UNCONFIGURED:
+            st.message = f"not configured: {self._last_cfg_error or 'waiting'}"
         st.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v))) for k, v in s.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -155,6 +169,8 @@ class AllegroNode(LifecycleNode):
 
 
 def main(args=None) -> int:
+    import faulthandler
+    faulthandler.enable()          # a crash in a C extension leaves every thread's Python stack in the log
     return run_node(AllegroNode, args)
 
 

@@ -11,7 +11,8 @@ allegro_node:
     position_period_ms: 3
     command_timeout_s: 0.15
     command_timeout_action: hold  # or limp
-    feedback_timeout_s: 0.01
+    feedback_warn_s: 0.01         # a later full position set: DEGRADED (WARN, counted, torque held)
+    feedback_timeout_s: 0.1       # none for this long: dead bus -> zero torque, System OFF (fault)
     max_target_rate: 3.0          # rad/s
     temperature_limit_c: 70.0
     auto_configure: true

@@ -37,6 +37,18 @@ TORQUE_PWM_MAX = 32767
 STATUS_SERVO_ON = 0x01
 STATUS_FAULT_MASK_DEFAULT = 0x1A
 STATUS_WARN_MASK_DEFAULT = 0x04
+STATUS_BIT_NAMES = {
+    0: "servo on",
+    1: "bit 1: high temperature (Wonik) / joint temperature fault (Meta)",
+    2: "bit 2: internal communication fault (Wonik) / temperature throttle (Meta)",
+    3: "bit 3: joint communication fault (Meta)",
+    4: "bit 4: palm temperature fault (Meta)",
+}
+
+
+def status_bit_names(bits: int) -> str:
+    """The set bits of a hand-info status byte, each with both sources' meanings."""
+    return ", ".join(STATUS_BIT_NAMES.get(b, f"bit {b}: undocumented") for b in range(8) if bits >> b & 1)
 
 
 class Frame(NamedTuple):

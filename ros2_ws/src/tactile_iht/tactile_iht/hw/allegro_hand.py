@@ -13,9 +13,15 @@ PD: ``tactile_iht.pd.pd_torque`` in N*m (the same law and gains the simulation r
 ``torque_to_pwm`` with its two clamps (normalised ``unit_torque_limit``, then the per-joint PWM
 table). Effort published = the commanded torque after the clamps, N*m (V4 has no torque sensing).
 
-Faults latch (zero torque + System OFF) until cleanup + configure: feedback staleness (no full
-position set for ``feedback_timeout_s``), over-temperature, hand status fault bits, a foreign
-transmitter, bursts of error frames, repeated transmit failures (bus-off / ENOBUFS).
+Feedback watchdog, two bounds: a full position set later than ``feedback_warn_s`` (10 ms, 3
+periods) is *late*: the hand is DEGRADED (warned, counted), the PD holds the torque it sent when the
+set became late (inputs frozen: last positions and velocity, the target not advanced) and resumes
+with the next full set; none for ``feedback_timeout_s`` (100 ms) is a *dead* bus: fault.
+
+Faults latch (zero torque + System OFF) until cleanup + configure: dead feedback, over-temperature,
+hand status fault bits, a foreign transmitter, bursts of error frames, repeated transmit failures
+(bus-off / ENOBUFS). Warnings (:meth:`AllegroHand.health`) do not latch: late feedback, hand status
+warning bits, implausible temperature readings, a stale command.
 """
 from __future__ import annotations
 
@@ -71,8 +77,11 @@ class AllegroConfig:
     """No joint command for this long -> command stale (3 missed 20 Hz periods)."""
     command_timeout_action: str = "hold"
     """On a stale command: "hold" the last valid target, or "limp" (zero torque, servo stays on)."""
-    feedback_timeout_s: float = 0.01
-    """No full position set for this long while configured -> fault: zero torque, System OFF."""
+    feedback_warn_s: float = 0.01
+    """A full position set later than this (3 periods) -> DEGRADED: warned, counted, torque held."""
+    feedback_timeout_s: float = 0.1
+    """No full position set for this long while configured (dead bus) -> fault: zero torque, System
+    OFF. At most 0.2 s (UR's cap on its receive timeout)."""
     max_target_rate: float = 3.0
     """Rate limit of the applied target, rad/s (the policy moves at most 0.83 rad/s)."""
     velocity_alpha: float = 0.7
@@ -102,7 +111,7 @@ class AllegroConfig:
     retry_s: float = 2.0
     """allegro_node: seconds between configure attempts while the bus/hand is missing."""
     diagnostics_period_s: float = 1.0
-    """allegro_node: /diagnostics period, s."""
+    """allegro_node: /diagnostics period, s; a warning that has ended is still reported for two."""
     gil_switch_interval_s: float = 0.0005
     """allegro_node: Python thread switch interval, so the PD thread gets the GIL back quickly."""
 
@@ -130,13 +139,17 @@ class AllegroConfig:
             raise ValueError(f"position_period_ms must be 1..100, got {self.position_period_ms}")
         if self.command_timeout_action not in ("hold", "limp"):
             raise ValueError(f"command_timeout_action must be 'hold' or 'limp', got {self.command_timeout_action!r}")
-        for name in ("hand_info_period_s", "configure_timeout_s", "command_timeout_s", "feedback_timeout_s",
+        for name in ("hand_info_period_s", "configure_timeout_s", "command_timeout_s", "feedback_warn_s",
+                     "feedback_timeout_s",
                      "max_target_rate", "retry_s", "diagnostics_period_s", "gil_switch_interval_s"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)!r}")
-        if self.feedback_timeout_s < 1.5 * self.position_period_ms * 1e-3:
-            raise ValueError(f"feedback_timeout_s ({self.feedback_timeout_s}) must exceed 1.5 x position_period_ms")
+        if self.feedback_warn_s < 1.5 * self.position_period_ms * 1e-3:
+            raise ValueError(f"feedback_warn_s ({self.feedback_warn_s}) must exceed 1.5 x position_period_ms")
+        if not self.feedback_warn_s < self.feedback_timeout_s <= 0.2:
+            raise ValueError(f"feedback_timeout_s ({self.feedback_timeout_s}) must exceed feedback_warn_s "
+                             f"({self.feedback_warn_s}) and be at most 0.2 s")
         if not 0.0 < float(self.velocity_alpha) <= 1.0:
             raise ValueError(f"velocity_alpha must be in (0, 1], got {self.velocity_alpha}")
         if not 0 <= int(self.realtime_priority) <= 99:
@@ -204,7 +217,8 @@ class AllegroHand:
         self._reset_feedback()
         self.counters: dict[str, int] = {k: 0 for k in (
             "rx", "positions", "full_sets", "error_frames", "send_errors", "foreign_frames", "rejected_commands",
-            "clamped_commands", "temperature_glitches", "overruns", "ticks", "torque_frames")}
+            "clamped_commands", "temperature_glitches", "overruns", "ticks", "torque_frames",
+            "feedback_late", "status_warnings")}
         self.periods: deque[float] = deque(maxlen=3000)
         self.feedback_gaps: deque[float] = deque(maxlen=3000)
         self._error_times: deque[float] = deque(maxlen=1000)
@@ -226,6 +240,11 @@ class AllegroHand:
         self.last_full_set = 0.0
         self.temperatures = np.zeros(16)
         self._temp_over = 0
+        self.degraded = False           # the newest full set is older than feedback_warn_s
+        self._pwm_held: np.ndarray | None = None   # the last PWM computed from fresh feedback
+        self.feedback_gap_longest = (0.0, 0.0, "")   # (gap s, s after configure it ended, state)
+        self._late = (0.0, 0.0)         # (gap s, time.monotonic() it ended) of the last late set
+        self._glitch = (0.0, 0.0)       # (deg C, time.monotonic()) of the last implausible reading
         self._cmd: np.ndarray | None = None
         self._cmd_time = 0.0
         self._target: np.ndarray | None = None
@@ -280,6 +299,7 @@ class AllegroHand:
                 raise ConfigureError(f"activate from state {self.state}")
             self._target = self.q.copy()      # no jump: hold the measured pose
             self._cmd, self._cmd_time = None, 0.0
+            self._pwm_held = None
             self._send_zero()
             self._send(P.system_on(self._dev))
             self.state = self.ACTIVE
@@ -461,7 +481,16 @@ class AllegroHand:
                 a = self.cfg.velocity_alpha
                 self.qd = a * v + (1 - a) * self.qd
             if self.last_full_set:
-                self.feedback_gaps.append(t - self.last_full_set)
+                gap = t - self.last_full_set
+                self.feedback_gaps.append(gap)
+                if gap > self.feedback_gap_longest[0]:
+                    self.feedback_gap_longest = (gap, t - self.configured_at, self.state)
+                if gap > self.cfg.feedback_warn_s and self.state in (self.INACTIVE, self.ACTIVE):
+                    self.counters["feedback_late"] += 1
+                    self._late = (gap, t)
+                    self._log("warn", f"feedback late: full position set after {1e3 * gap:.1f} ms "
+                                      f"(feedback_warn_s={self.cfg.feedback_warn_s}); torque was held")
+            self.degraded = False
             self._full_q_prev, self._full_t_prev = q, t
             self.last_full_set = t
 
@@ -469,7 +498,9 @@ class AllegroHand:
         self.hand_info = info
         bad = info.status & self.cfg.status_fault_mask
         if bad and self.state in (self.INACTIVE, self.ACTIVE, self.UNCONFIGURED):
-            self.fault(f"hand status fault bits 0x{bad:02X} (status 0x{info.status:02X})")
+            self.fault(f"hand status fault bits 0x{bad:02X} (status 0x{info.status:02X}: {P.status_bit_names(bad)})")
+        if info.status & self.cfg.status_warn_mask & ~self.cfg.status_fault_mask:
+            self.counters["status_warnings"] += 1
         self._check_temperature(np.array([info.temperature_c], float), "board")
 
     def _on_temperatures(self, finger: int, temps: np.ndarray) -> None:
@@ -479,7 +510,9 @@ class AllegroHand:
 
     def _check_temperature(self, temps: np.ndarray, where: str) -> None:
         glitch = temps > self.cfg.temperature_plausible_c
-        self.counters["temperature_glitches"] += int(glitch.sum())
+        if glitch.any():
+            self.counters["temperature_glitches"] += int(glitch.sum())
+            self._glitch = (float(temps[glitch].max()), time.monotonic())
         hot = (temps > self.cfg.temperature_limit_c) & ~glitch
         if hot.any():
             self._temp_over += 1
@@ -516,23 +549,33 @@ class AllegroHand:
         self.counters["ticks"] += 1
         with self._lock:
             state = self.state
-            if state in (self.INACTIVE, self.ACTIVE) and now - self.last_full_set > cfg.feedback_timeout_s:
-                self.fault(f"feedback stale: no full position set for {1e3 * (now - self.last_full_set):.1f} ms "
+            age = now - self.last_full_set
+            if state in (self.INACTIVE, self.ACTIVE) and age > cfg.feedback_timeout_s:
+                self.fault(f"feedback dead: no full position set for {1e3 * age:.1f} ms "
                            f"(feedback_timeout_s={cfg.feedback_timeout_s})")
                 state = self.state
+            self.degraded = state in (self.INACTIVE, self.ACTIVE) and age > cfg.feedback_warn_s
             q, qd = self.q.copy(), self.qd.copy()
             pwm = np.zeros(16)
             if state == self.ACTIVE:
                 cmd = self._cmd
                 self.command_stale = cmd is not None and now - self._cmd_time > cfg.command_timeout_s
                 goal = self._target if cmd is None else cmd
-                step = cfg.max_target_rate * dt
-                self._target = self._target + np.clip(goal - self._target, -step, step)
-                if not (self.command_stale and cfg.command_timeout_action == "limp"):
+                if not self.degraded:      # late feedback: the target waits where it was
+                    step = cfg.max_target_rate * dt
+                    self._target = self._target + np.clip(goal - self._target, -step, step)
+                if self.command_stale and cfg.command_timeout_action == "limp":
+                    self._pwm_held = pwm
+                elif self.degraded and self._pwm_held is not None:
+                    # late feedback: no new information, no new action. The torque computed from
+                    # the last full set is held (the hand would apply it anyway), never extrapolated.
+                    pwm = self._pwm_held.copy()
+                else:
                     tau = pd_torque(self._target, q, qd, cfg.gains)
                     scale = self.hand_info.pwm_per_unit_torque
                     pwm = torque_to_pwm(tau, cfg.unit_torque_limit, cfg.nm_per_unit_torque, scale,
                                         np.asarray(cfg.pwm_limit)).astype(np.float64)
+                    self._pwm_held = pwm
                 for fr in P.torque_frames(pwm, self._dev):
                     self._send(fr)
                 self.counters["torque_frames"] += 4
@@ -541,18 +584,54 @@ class AllegroHand:
                 self.effort = np.zeros(16)
             target = self._target.copy() if self._target is not None else q.copy()
             effort = self.effort.copy()
-        if state in (self.INACTIVE, self.ACTIVE, self.FAULT):
+        # Published only with fresh positions: a late or dead set is a gap in /allegro/joint_states
+        # (and WARN/ERROR in diagnostics), never old positions under a new stamp.
+        if state in (self.INACTIVE, self.ACTIVE, self.FAULT) and age <= cfg.feedback_warn_s:
             self._on_state(HandState(time.time(), q, qd, effort, target))
 
     # ---------------------------------------------------------------------------------------
+    def health(self) -> tuple[str, str]:
+        """("ok" | "warn" | "error", message) for diagnostics. Faults and a missing configuration are
+        errors; late feedback, hand status warning bits, implausible temperatures and a stale command
+        are warnings, reported while they last and for two diagnostics periods after (a 33 ms late
+        set must reach a 1 Hz diagnostics message). Each warning names its count and value."""
+        if self.state == self.FAULT:
+            return "error", f"fault: {self.fault_reason}"
+        if self.state in (self.UNCONFIGURED, self.CLOSED):
+            return "error", self.state
+        now, hold = time.monotonic(), 2.0 * self.cfg.diagnostics_period_s
+        warn = []
+        if self.degraded:
+            warn.append(f"feedback late now: no full position set for {1e3 * (now - self.last_full_set):.0f} ms "
+                        f"(> feedback_warn_s {1e3 * self.cfg.feedback_warn_s:.0f} ms; fault at "
+                        f"{1e3 * self.cfg.feedback_timeout_s:.0f} ms), torque held")
+        elif self.counters["feedback_late"] and now - self._late[1] <= hold:
+            warn.append(f"feedback late: {self.counters['feedback_late']} late full position sets, the last "
+                        f"after {1e3 * self._late[0]:.1f} ms (feedback_warn_s {1e3 * self.cfg.feedback_warn_s:.0f} ms)")
+        h = self.hand_info
+        wbits = (h.status & self.cfg.status_warn_mask & ~self.cfg.status_fault_mask) if h is not None else 0
+        if wbits:
+            warn.append(f"hand status warning bits 0x{wbits:02X} ({P.status_bit_names(wbits)}; status "
+                        f"0x{h.status:02X}), {self.counters['status_warnings']} replies")
+        if self.counters["temperature_glitches"] and now - self._glitch[1] <= hold:
+            warn.append(f"implausible temperature: {self.counters['temperature_glitches']} readings above "
+                        f"temperature_plausible_c {self.cfg.temperature_plausible_c:g} deg C, the last "
+                        f"{self._glitch[0]:.0f} deg C (ignored)")
+        if self.command_stale:
+            warn.append(f"command stale ({self.cfg.command_timeout_action})")
+        return ("warn", "; ".join(warn)) if warn else ("ok", self.state)
+
     def stats(self) -> dict:
         """Diagnostics: loop rate and period error p50/p99/max (ms) over the last ~10 s, counters,
         temperatures, hand info."""
         per = np.asarray(self.periods)
         dt = 1.0 / self.cfg.pd_hz
         out = {"state": self.state, "fault": self.fault_reason, "fault_after_configure_s": self.fault_after_s,
-               "command_stale": self.command_stale,
-               **self.counters}
+               "command_stale": self.command_stale, "degraded": self.degraded,
+               **self.counters,
+               "feedback_late_last_ms": 1e3 * self._late[0], "feedback_gap_longest_ms": 1e3 * self.feedback_gap_longest[0],
+               "feedback_gap_longest_at_s": self.feedback_gap_longest[1], "feedback_gap_longest_in": self.feedback_gap_longest[2],
+               "temperature_glitch_last_c": self._glitch[0]}
         if per.size > 10:
             err = np.abs(per - dt) * 1e3
             out.update(rate_hz=1.0 / per.mean(), period_err_p50_ms=float(np.percentile(err, 50)),
