@@ -171,7 +171,9 @@ class AllegroNode(LifecycleNode):
 def main(args=None) -> int:
     import faulthandler
     faulthandler.enable()          # a crash in a C extension leaves every thread's Python stack in the log
-    return run_node(AllegroNode, args)
+    # SIGINT/SIGTERM are stop requests: close() (zero torque, System OFF, driver threads joined) runs
+    # with the context still up, before the node and its publishers are destroyed.
+    return run_node(AllegroNode, args, deferred_stop=True)
 
 
 if __name__ == "__main__":

@@ -3,3 +3,7 @@
 policy_node:
   ros__parameters:
     use_sim_time: false
+allegro_node:
+  ros__parameters:
+    realtime_priority: 50     # SCHED_FIFO for the 300 Hz PD (docs/drivers.md "Real-time"); the node's own
+                              # default is 0 so that it runs anywhere; without the privilege it warns and runs

@@ -552,7 +552,10 @@ def run(a: argparse.Namespace, echo=print) -> int:
             summary["device_events"] = events
             for e in events:
                 echo(f"[sim_graph] {e['status']}: {e['level']} at {e['t_s']:+.2f} s: {e['message']}")
-            faults = [e for e in events if e["level"] == "ERROR" and e["t_s"] >= 0.0]
+            # inside the episode only: after its end the graph is being stopped, and a driver whose
+            # device (the world) stopped first reports the loss
+            t_len = (t_end - t_start) if t_end is not None and t_start is not None else float("inf")
+            faults = [e for e in events if e["level"] == "ERROR" and 0.0 <= e["t_s"] <= t_len]
             if faults and not a.fault:   # injected faults are the point of such a run; others are not
                 errors.append(f"{faults[0]['status']} reported ERROR at {faults[0]['t_s']:+.2f} s of the episode: "
                               f"{faults[0]['message']}")
