@@ -313,6 +313,34 @@ def test_bus_and_hand_faults(rig, kind, arg, cfg, match):
     print(f"\n[measured] {kind} {arg:g}: System OFF after {1e3 * t_off:.1f} ms")
 
 
+def test_one_hot_joint_faults_within_two_of_its_reports(rig):
+    """One joint over temperature_limit_c (finger 1 only; the other fingers' frames stay cool in
+    between): confirmed by that finger's next report. The counter used to be shared, so each cool
+    finger's frame cleared it and a single hot joint never faulted."""
+    hand, emu, _, _ = rig(temperature_period_ms=20)
+    hand.configure(); hand.activate()
+    time.sleep(0.1)
+    assert hand.state == "active", hand.fault_reason
+    t0 = time.monotonic()
+    emu.joint_temps[5] = 80.0
+    t_off = _assert_safe_stop(emu, t0, 2 * 0.02 + 0.03)
+    assert "over-temperature: finger 1 joints at 80 deg C" in hand.fault_reason, hand.fault_reason
+    print(f"\n[measured] one hot joint: System OFF after {1e3 * t_off:.1f} ms")
+
+
+def test_two_hot_fingers_in_one_report_are_one_reading_each():
+    """The shipped rule is two readings of the same source: two hot fingers in the same report
+    are not yet a fault (they used to be: one shared counter); the next report of one of them is."""
+    hand = AllegroHand(AllegroConfig(can_interface="virtual"), lambda: ReplayTransport())
+    hot = np.full(4, 75.0)
+    hand._on_temperatures(0, hot)
+    hand._on_temperatures(1, hot)
+    assert not hand.fault_reason, hand.fault_reason
+    hand._on_temperatures(2, np.full(4, 40.0))     # a cool finger clears only its own count
+    hand._on_temperatures(0, hot)
+    assert "over-temperature: finger 0 joints at 75 deg C" in hand.fault_reason
+
+
 def test_implausible_temperature_warns_with_count_and_value(rig):
     # shipped defaults: temperatures every 1 s, plausible up to 150 deg C, hand info every 1 s
     hand, emu, _, _ = rig(shipped=True)

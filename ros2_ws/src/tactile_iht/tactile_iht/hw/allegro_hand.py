@@ -239,7 +239,7 @@ class AllegroHand:
         self._full_t_prev = 0.0
         self.last_full_set = 0.0
         self.temperatures = np.zeros(16)
-        self._temp_over = 0
+        self._temp_over: dict[str, int] = {}   # consecutive hot readings per source (board, each finger)
         self.degraded = False           # the newest full set is older than feedback_warn_s
         self._pwm_held: np.ndarray | None = None   # the last PWM computed from fresh feedback
         self.feedback_gap_longest = (0.0, 0.0, "")   # (gap s, s after configure it ended, state)
@@ -514,13 +514,16 @@ class AllegroHand:
             self.counters["temperature_glitches"] += int(glitch.sum())
             self._glitch = (float(temps[glitch].max()), time.monotonic())
         hot = (temps > self.cfg.temperature_limit_c) & ~glitch
+        # Confirmed by the same source's next reading (one report = the board's hand info and one
+        # frame per finger): two hot fingers in one report are one reading each, not two; a cool
+        # reading of one finger does not clear another's.
         if hot.any():
-            self._temp_over += 1
-            if self._temp_over >= 2:
+            n = self._temp_over[where] = self._temp_over.get(where, 0) + 1
+            if n >= 2:
                 self.fault(f"over-temperature: {where} at {temps[hot].max():.0f} deg C "
                            f"(temperature_limit_c={self.cfg.temperature_limit_c})")
         elif not glitch.any():
-            self._temp_over = 0
+            self._temp_over[where] = 0
 
     # ---------------------------------------------------------------------------------------
     def _control_loop(self) -> None:
