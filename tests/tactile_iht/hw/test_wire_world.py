@@ -12,7 +12,8 @@ from tactile_iht import constants as C
 from tactile_iht.hw.allegro_hand import AllegroConfig, AllegroHand, ConfigureError
 from tactile_iht.hw.can_transport import PythonCanTransport
 from tactile_iht.hw.reskin_serial import StreamParser
-from tactile_iht.hw.wire_world import MocapNoise, WireWorld, parse_faults
+from tactile_iht.hw.wire_world import WireWorld, parse_faults
+from tactile_iht.sim.sensor_effects import MocapNoise
 from tactile_iht.pd import PDGains, pd_torque
 from tactile_iht.sim.world import World, WorldConfig
 

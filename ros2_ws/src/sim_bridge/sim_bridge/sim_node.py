@@ -39,7 +39,7 @@ from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, TARGET_QOS, J
                                  stamp_from_seconds,
                                  tactile_cloud)
 from tactile_iht.hw.allegro_can import rad_to_ticks, ticks_to_rad
-from tactile_iht.hw.wire_world import MocapNoise
+from tactile_iht.sim.sensor_effects import MocapNoise
 from tactile_iht.sim.world import World, WorldConfig
 from tactile_iht.transforms import wxyz_to_xyzw
 
@@ -72,7 +72,7 @@ class SimNodeConfig(WorldConfig):
     """Publish joint positions in whole encoder ticks (C.RAD_PER_TICK, 8.9e-5 rad), as the Allegro's CAN
     position reports carry them (hw.allegro_can); False: the simulator's exact angles."""
     mocap_noise: bool = True
-    """Add motion-capture white noise to /object/pose (hw.wire_world.MocapNoise: 0.1 mm and 2 mrad per
+    """Add motion-capture white noise to /object/pose (sim.sensor_effects.MocapNoise: 0.1 mm and 2 mrad per
     axis; seeded by `seed`), as the robot's mocap sends it; False: the simulator's exact pose."""
 
     def __post_init__(self) -> None:

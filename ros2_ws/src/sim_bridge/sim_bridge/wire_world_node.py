@@ -27,7 +27,8 @@ from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
 from iht_ros.rosutil import DEFAULT_QOS, SENSOR_QOS, declare_config, stamp_from_seconds, tactile_cloud
-from tactile_iht.hw.wire_world import MocapNoise, WireWorld, parse_faults
+from tactile_iht.hw.wire_world import WireWorld, parse_faults
+from tactile_iht.sim.sensor_effects import MocapNoise
 from tactile_iht.sim.world import WorldConfig
 from tactile_iht.transforms import wxyz_to_xyzw
 

@@ -20,44 +20,18 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
+from ..sim.sensor_effects import MocapNoise
 from ..sim.world import PoseSample, TactileSample, Tick, World, WorldConfig
-from ..transforms import quat_mul
 from .allegro_emulator import FAULTS as CAN_FAULTS, AllegroEmulator
 from .can_transport import CanTransport
 from .faults import parse_fault
 from .reskin_emulator import FAULTS as RESKIN_FAULTS, ReskinEmulator
 
 DEVICES = ("can", "reskin")
-
-
-@dataclass
-class MocapNoise:
-    """White noise of a motion-capture system on the object pose (marker-based systems report
-    sub-millimetre position and sub-degree orientation noise on a rigid body of a few markers)."""
-
-    pos_std_m: float = 1e-4
-    """Per-axis position noise, m (the mismatch tool's START_SIGMA_FALLBACK_M)."""
-    rot_std_rad: float = 2e-3
-    """Per-axis rotation noise (a small rotation vector), rad."""
-
-    def __post_init__(self) -> None:
-        for name in ("pos_std_m", "rot_std_rad"):
-            v = float(getattr(self, name))
-            if not (0.0 <= v <= 0.1) or not np.isfinite(v):
-                raise ValueError(f"{name} must be in [0, 0.1], got {v}")
-
-    def apply(self, pose: PoseSample, rng: np.random.Generator) -> PoseSample:
-        pos = pose.pos + self.pos_std_m * rng.standard_normal(3)
-        rv = self.rot_std_rad * rng.standard_normal(3)
-        ang = float(np.linalg.norm(rv))
-        dq = np.array([1.0, 0, 0, 0]) if ang < 1e-12 else np.concatenate([[np.cos(ang / 2)], np.sin(ang / 2) * rv / ang])
-        q = quat_mul(dq, pose.quat)
-        return PoseSample(pose.t, pos, q / np.linalg.norm(q))
 
 
 def parse_faults(specs: list[str]) -> dict[str, list[tuple[float, str, float]]]:

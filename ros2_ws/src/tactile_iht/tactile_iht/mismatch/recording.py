@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import constants as C
+from ..sim.sensor_effects import MocapNoise
 from ..transforms import wxyz_to_xyzw
 
 MIN_DURATION_S = 4.0
@@ -27,7 +28,7 @@ OBJ_ROT_MIN_RAD = 0.26    # 15 deg
 WEAK = "weakly excited: "  # excitation_report prefix: the effect is fitted, but not trusted as a stand-in
 MAX_GAP_S = 0.25          # a larger hole in a stream is a clock jump or a dropout, not jitter
 START_WINDOW_S = 0.25     # the object's speed at the start: a line fit through its first 0.25 s
-START_SIGMA_FALLBACK_M = 1e-4  # m: mocap noise assumed when the start has fewer than 4 poses
+START_SIGMA_FALLBACK_M = MocapNoise.pos_std_m  # m: mocap noise assumed when the start has fewer than 4 poses
 START_SPEED_MAX = 5e-4    # m/s: a faster object at the start gets a warning (if the fit is 4 se above zero)
 
 
