@@ -13,7 +13,8 @@ error <= 1 ms, no fault.
 --core-only runs the driver core (AllegroHand, no rclpy) in its own process instead of the node: the
 same PD thread, receive thread and diagnostics calls without the ROS executor, which shows what
 the executor in the same process costs the loop. --busy N adds N unpinned busy processes (a loaded machine: with 2 cores, --busy 2 gives every
-core two runnable processes besides the driver); --param passes node parameters.
+core two runnable processes besides the driver); --param passes node parameters;
+--readers N adds N processes subscribed to /allegro/joint_states (a graph's policy, recorder, viewer).
 
 Re-executes itself under `unshare -n` (root) with loopback multicast set up; no traffic leaves it.
 """
@@ -75,6 +76,43 @@ def emulator_gaps(emu_log: str) -> dict:
         gaps = json.load(f).get("position_send_gap_ms", {})
     os.unlink(emu_log)
     return gaps
+
+
+def start_node(port: int, rt: bool, params: tuple[str, ...], log_name: str, cpu: int | None = 0,
+               prefix: tuple[str, ...] = ()) -> subprocess.Popen:
+    """allegro_node on the emulator's udp_multicast bus (its command line after `prefix`, e.g.
+    chrt); its output goes to /tmp/<log_name>.
+    rt: the whole node under SCHED_FIFO 50 (parameter realtime_priority), pinned to `cpu` unless
+    None (parameter cpu). Raising only the PD thread is not enough in Python: a normal-priority
+    thread holding the GIL and preempted by other load stalls the PD thread however high its
+    priority (priority inversion through the GIL)."""
+    from ament_index_python.packages import get_package_prefix
+    exe = os.path.join(get_package_prefix("allegro_driver"), "lib", "allegro_driver", "allegro_node")
+    rt_params = (["-p", "realtime_priority:=50"] + ([] if cpu is None else ["-p", f"cpu:={cpu}"])) if rt else []
+    return subprocess.Popen([*prefix, exe, "--ros-args", "-p", "can_interface:=udp_multicast", "-p", "can_channel:=239.74.163.2",
+                             "-p", f"can_udp_port:={port}", "-p", "retry_s:=0.5"] + rt_params
+                            + [x for kv in params for x in ("-p", kv)], env=dict(os.environ),
+                            stdout=open(os.path.join("/tmp", log_name), "w"), stderr=subprocess.STDOUT, text=True)
+
+
+def node_diagnostics(diags: list) -> tuple[dict, dict]:
+    """allegro_node's /diagnostics messages -> (its last key/value set, counts of its levels and
+    up to three distinct warning messages)."""
+    sts = [st for d in diags for st in d.status if "allegro_node" in st.name]
+    vals = [{kv.key: kv.value for kv in st.values} for st in sts]
+    levels = [int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level) for st in sts]
+    return (vals[-1] if vals else {}), {"ok": levels.count(0), "warn": levels.count(1), "error": levels.count(2),
+                                        "warn_messages": sorted({st.message for st, lv in zip(sts, levels) if lv == 1})[:3]}
+
+
+def reexec_in_netns() -> int | None:
+    """Outside the private network namespace: run this command line again under `unshare -n` with
+    loopback multicast set up and return its exit code; inside it: None (go on)."""
+    if os.environ.get(NETNS_FLAG) == "1":
+        return None
+    setup = "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; "
+    cmd = setup + " ".join([f"{NETNS_FLAG}=1", sys.executable] + [f"'{x}'" for x in sys.argv])
+    return subprocess.run(["unshare", "-n", "bash", "-c", cmd]).returncode
 
 
 def run_core(seconds: float, load: bool, port: int, rt: bool, n_busy: int, params: tuple[str, ...],
@@ -151,13 +189,32 @@ def core_child(seconds: float, port: int, rt: bool, params: tuple[str, ...]) -> 
     print("CORE " + json.dumps({k: (v.item() if hasattr(v, "item") else v) for k, v in st.items()}), flush=True)
 
 
+READER = """
+import rclpy, sys
+from sensor_msgs.msg import JointState
+from tactile_iht import constants as C
+from iht_ros.rosutil import SENSOR_QOS
+rclpy.init()
+n = rclpy.create_node("pd_loop_reader_" + sys.argv[1])
+n.create_subscription(JointState, C.TOPIC_JOINT_STATES, lambda m: None, SENSOR_QOS)
+try:
+    rclpy.spin(n)
+except BaseException:
+    pass
+"""
+
+
+def start_readers(n: int, env: dict) -> list:
+    """n processes subscribed to /allegro/joint_states (a graph's policy, recorder and viewer)."""
+    return [subprocess.Popen([sys.executable, "-c", READER, str(i)], env=env) for i in range(n)]
+
+
 def run(seconds: float, load: bool, port: int, rt: bool, n_busy: int = 0, params: tuple[str, ...] = (),
-        emu_rt: bool = True, core_only: bool = False) -> dict:
+        emu_rt: bool = True, core_only: bool = False, readers: int = 0) -> dict:
     if core_only:
         return run_core(seconds, load, port, rt, n_busy, params, emu_rt)
     import numpy as np
     import rclpy
-    from ament_index_python.packages import get_package_prefix
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
@@ -166,17 +223,8 @@ def run(seconds: float, load: bool, port: int, rt: bool, n_busy: int = 0, params
 
     env = dict(os.environ)
     procs, emu_log = start_load_and_emulator(load, n_busy, port, emu_rt, env)
-    exe = os.path.join(get_package_prefix("allegro_driver"), "lib", "allegro_driver", "allegro_node")
-    # rt: the whole node under SCHED_FIFO 50 on CPU 0 (parameters realtime_priority, cpu). Raising only the PD thread is not enough in
-    # Python: a normal-priority thread holding the GIL and preempted by other load stalls the PD
-    # thread however high its priority (priority inversion through the GIL).
-    node_p = subprocess.Popen([exe, "--ros-args", "-p", "can_interface:=udp_multicast", "-p", "can_channel:=239.74.163.2",
-                               "-p", f"can_udp_port:={port}", "-p", "retry_s:=0.5"]
-                              + (["-p", "realtime_priority:=50", "-p", "cpu:=0"] if rt else [])
-                              + [x for kv in params for x in ("-p", kv)], env=env,
-                              stdout=open(os.path.join("/tmp", f"drivers_pd_loop_node_{os.getpid()}.log"), "w"),
-                              stderr=subprocess.STDOUT, text=True)
-    procs.append(node_p)
+    procs.append(start_node(port, rt, params, f"drivers_pd_loop_node_{os.getpid()}.log"))
+    procs += start_readers(readers, env)
     rclpy.init()
     node = rclpy.create_node("drivers_pd_loop_bench")
     diags, states = [], []
@@ -197,12 +245,7 @@ def run(seconds: float, load: bool, port: int, rt: bool, n_busy: int = 0, params
                 k += 1
                 q = C.HOME_POSE + 0.1 * np.sin(2 * np.pi * 0.5 * k * 0.05)
                 pub.publish(JointState(name=list(C.JOINT_NAMES), position=q.tolist()))
-        sts = [st for d in diags for st in d.status if "allegro_node" in st.name]
-        vals = [{kv.key: kv.value for kv in st.values} for st in sts]
-        last = vals[-1] if vals else {}
-        levels = [int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level) for st in sts]
-        diag = {"ok": levels.count(0), "warn": levels.count(1), "error": levels.count(2),
-                "warn_messages": sorted({st.message for st, lv in zip(sts, levels) if lv == 1})[:3]}
+        last, diag = node_diagnostics(diags)
     finally:
         node.destroy_node()
         rclpy.shutdown()
@@ -212,7 +255,7 @@ def run(seconds: float, load: bool, port: int, rt: bool, n_busy: int = 0, params
             "feedback_gap_longest_in", "feedback_late",
             "feedback_late_last_ms")
     return {"seconds": seconds, "load": load, "busy": n_busy, "realtime": rt, "emulator_realtime": emu_rt,
-            "params": list(params), "core_only": False,
+            "params": list(params), "core_only": False, "readers": readers,
             **{k: last.get(k) for k in keys}, "emulator_send_gap_ms": emulator_gaps(emu_log), "diagnostics": diag}
 
 
@@ -227,16 +270,18 @@ def main() -> int:
     ap.add_argument("--param", action="append", default=[], help="node parameter name:=value")
     ap.add_argument("--core-only", action="store_true",
                     help="the driver core without ROS in its own process (what the executor costs)")
+    ap.add_argument("--readers", type=int, default=0,
+                    help="extra processes subscribed to /allegro/joint_states (besides the benchmark's own)")
     ap.add_argument("--core-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.core_child:
         core_child(a.seconds, a.port, not a.no_rt, tuple(a.param))
         return 0
-    if os.environ.get(NETNS_FLAG) != "1":
-        setup = "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; "
-        cmd = setup + " ".join([f"{NETNS_FLAG}=1", sys.executable] + [f"'{x}'" for x in sys.argv])
-        return subprocess.run(["unshare", "-n", "bash", "-c", cmd]).returncode
-    r = run(a.seconds, not a.no_load, a.port, not a.no_rt, a.busy, tuple(a.param), not a.emu_no_rt, a.core_only)
+    code = reexec_in_netns()
+    if code is not None:
+        return code
+    r = run(a.seconds, not a.no_load, a.port, not a.no_rt, a.busy, tuple(a.param), not a.emu_no_rt, a.core_only,
+            a.readers)
     print(json.dumps(r, indent=1))
     rate = float(r["rate_hz"] or 0)
     p99 = float(r["period_err_p99_ms"] or 99)

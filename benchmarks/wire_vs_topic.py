@@ -8,7 +8,7 @@ real-time factor, and at the wire level allegro_node's PD loop (rate, period err
 from its /diagnostics) and feedback gaps.
 
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python benchmarks/wire_vs_topic.py --seeds 0 1 2 [--episode-s 20]
-        [--out runs/wire_vs_topic] [--only wire|topic] [--analyze DIR ...]
+        [--out runs/wire_vs_topic] [--only wire|topic] [--param allegro_node.driver_process:=false] [--analyze DIR ...]
 """
 from __future__ import annotations
 
@@ -102,13 +102,15 @@ def main() -> int:
     ap.add_argument("--port", type=int, default=43150)
     ap.add_argument("--analyze", nargs="*", default=None, help="only analyze these run folders")
     ap.add_argument("--fault", action="append", default=[], help="wire-level device fault (sim_graph --fault)")
+    ap.add_argument("--param", action="append", default=[],
+                    help="node parameter for the wire-level runs (sim_graph --param, e.g. allegro_node.driver_process:=false)")
     a = ap.parse_args()
     out = Path(a.out)
     if a.analyze is not None:
         runs = [Path(p) for p in a.analyze]
     else:
         out.mkdir(parents=True, exist_ok=True)
-        extra = [x for f in a.fault for x in ("--fault", f)]
+        extra = [x for f in a.fault for x in ("--fault", f)] + [x for q in a.param for x in ("--param", q)]
         runs = [run_one(mode, seed, a.episode_s, out, a.port, extra) for seed in a.seeds
                 for mode in (("topic", "wire") if a.only is None else (a.only,))]
     results = []

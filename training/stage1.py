@@ -8,6 +8,7 @@ Writes <out>/teacher.pt (the policy checkpoint), <out>/state.pt (optimizer + cou
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -64,7 +65,9 @@ class PPOConfig:
     save_every: int = 20
     """Iterations between checkpoints."""
     torch_threads: int = 1
-    """torch threads (the env uses its own worker threads)."""
+    """torch threads during the rollout (the env uses its own worker threads)."""
+    update_threads: int = 0
+    """torch threads during the PPO update, when the env's workers are idle (0: one per core)."""
     seed: int = 0
     """Torch seed."""
     curriculum: dict = field(default_factory=dict)
@@ -149,6 +152,7 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, max_minutes: float | 
         ret_n = vn(ret_[:, None])[:, 0].float()
         old_vn = vn(v_[:, None])[:, 0].float()
         net.train()
+        torch.set_num_threads(cfg.update_threads or os.cpu_count() or 1)
         kls, logs = [], {}
         for ep in range(cfg.epochs):
             perm = torch.randperm(N * T)
@@ -172,13 +176,15 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, max_minutes: float | 
             lr = adaptive_kl_lr(lr, float(np.mean(kls[-max(1, (N * T) // cfg.minibatch):])), cfg.kl_target)
             for g in opt.param_groups:
                 g["lr"] = lr
+        torch.set_num_threads(cfg.torch_threads)
+        update_s = time.time() - it_start - rollout_s
         it += 1
         bar.update(N * T)
         if it % cfg.log_every == 0:
             sps = N * T / (time.time() - it_start)
             sc = {f"losses/{k}": float(np.mean(v)) for k, v in logs.items()}
             sc.update({"losses/explained_variance": explained_variance(old_vn, ret_n), "charts/lr": lr,
-                       "charts/SPS": sps, "charts/env_SPS": N * T / rollout_s,
+                       "charts/SPS": sps, "charts/env_SPS": N * T / rollout_s, "charts/update_s": update_s,
                        "charts/std": float(torch.exp(net.control.log_std).mean()),
                        "charts/wall_min": (time.time() - t0) / 60})
             sc.update({f"reward/{k}": v / (T * cfg.log_every) for k, v in term_sums.items()})
@@ -213,6 +219,8 @@ def main(argv=None) -> None:
     ap.add_argument("--reward", action="append", default=[], metavar="NAME=V|NAME=init,final,start,end",
                     help="override a reward scale, or schedule it over agent steps (repeatable)")
     ap.add_argument("--max-minutes", type=float, default=None)
+    ap.add_argument("--update-threads", type=int, default=PPOConfig.update_threads,
+                    help="torch threads in the PPO update (0: one per core)")
     ap.add_argument("--no-randomization", action="store_true", help="nominal physics (debugging)")
     ap.add_argument("--overlay", default=None, help="mismatch overlay YAML applied to every env (docs/mismatch.md)")
     ap.add_argument("--resume", action="store_true")
@@ -220,7 +228,7 @@ def main(argv=None) -> None:
     add_backend_args(ap)
     a = ap.parse_args(argv)
     cfg = PPOConfig(total_steps=a.total_steps, horizon=a.horizon, epochs=a.epochs, minibatch=a.minibatch, seed=a.seed,
-                    env=EnvConfig(num_envs=a.num_envs, tactile=False, seed=a.seed, stagger_start=True,
+                    update_threads=a.update_threads, env=EnvConfig(num_envs=a.num_envs, tactile=False, seed=a.seed, stagger_start=True,
                                   backend=a.backend, warp_device=a.warp_device))
     cfg.env.randomization.enabled = not a.no_randomization
     if a.friction_range is not None:

@@ -77,8 +77,8 @@ class StudentConfig:
     context takes 0.54 s at 256, 0.39 s at 128 on a loaded core; the release's PyTorch default is 2048)."""
     eval_every: int = 60_000
     """Env steps between held-out evaluations."""
-    eval_envs: int = 24
-    """Envs of the evaluation env."""
+    eval_envs: int = 128
+    """Envs of the evaluation env (24 gave R^2 readings +-0.1 apart for one student; training.z_probe)."""
     eval_steps: int = 200
     """Steps per evaluation (10 s)."""
     eval_skip: int = 60
@@ -129,6 +129,17 @@ class Buffer:
                 torch.from_numpy(self.mu[i]))
 
 
+def student_env_config(base: EnvConfig, modality: str, long_history: int, long_stride: int,
+                       num_envs: int | None = None, seed: int | None = None) -> EnvConfig:
+    """A copy of `base` that gives a student's observations (tactile in `modality`, the context's
+    long history); with num_envs/seed, a held-out evaluation env (no staggered start)."""
+    c = copy.deepcopy(base)
+    c.modality, c.tactile, c.long_history, c.long_stride = modality, True, long_history, long_stride
+    if num_envs is not None:
+        c.num_envs, c.seed, c.stagger_start = num_envs, seed, False
+    return c
+
+
 def _tensors(obs: dict) -> tuple[torch.Tensor, ...]:
     return tuple(torch.from_numpy(obs[k]) for k in ("obs", "priv", "proprio_hist", "tactile_hist"))
 
@@ -169,12 +180,10 @@ def train(cfg: StudentConfig, teacher_path: Path, out: Path, resume: bool = Fals
     teacher = tck.build()
     for p in teacher.parameters():
         p.requires_grad_(False)
-    cfg.env.modality, cfg.env.tactile = cfg.modality, True
-    cfg.env.long_history, cfg.env.long_stride = cfg.long_history, cfg.long_stride
+    cfg.env = student_env_config(cfg.env, cfg.modality, cfg.long_history, cfg.long_stride)
     env = IHTEnv(cfg.env)
-    ev_cfg = copy.deepcopy(cfg.env)
-    ev_cfg.num_envs, ev_cfg.seed, ev_cfg.stagger_start = cfg.eval_envs, cfg.env.seed + 1000, False
-    eval_env = IHTEnv(ev_cfg)
+    eval_env = IHTEnv(student_env_config(cfg.env, cfg.modality, cfg.long_history, cfg.long_stride,
+                                         num_envs=cfg.eval_envs, seed=cfg.env.seed + 1000))
     ncfg = NetworkConfig.from_dict({**tck.network.to_dict(), "history": cfg.history,
                                     "long_history": cfg.long_history, "long_stride": cfg.long_stride,
                                     "ff_dim": cfg.ff_dim})

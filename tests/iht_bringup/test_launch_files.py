@@ -110,3 +110,26 @@ def test_every_parameter_file_is_installed():
         assert p.is_installed(), p.executable_path()
         for path in p.params_paths():
             assert Path(path).is_file(), f"{p.name}: {path}"
+
+
+def test_each_simulated_graph_claims_a_domain_of_its_own(tmp_path):
+    """graph.claim_domain: the environment's ROS_DOMAIN_ID when set; else the first domain of the
+    range no other holder has locked, held until released (two sim_graph runs on one machine
+    recorded each other's topics on the shared default domain)."""
+    from iht_bringup.graph import claim_domain
+    assert claim_domain({"ROS_DOMAIN_ID": "7"}, lock_dir=str(tmp_path)) == (7, None)
+    d1, h1 = claim_domain({}, domains=range(60, 63), lock_dir=str(tmp_path))
+    d2, h2 = claim_domain({}, domains=range(60, 63), lock_dir=str(tmp_path))
+    d3, h3 = claim_domain({}, domains=range(60, 63), lock_dir=str(tmp_path))
+    assert (d1, d2, d3) == (60, 61, 62)
+    with pytest.raises(RuntimeError, match="every ROS_DOMAIN_ID in 60-62 is held"):
+        claim_domain({}, domains=range(60, 63), lock_dir=str(tmp_path))
+    h2.close()                                   # a run that ended frees its domain
+    d4, h4 = claim_domain({}, domains=range(60, 63), lock_dir=str(tmp_path))
+    assert d4 == 61
+    # held by another process too (flock: per open file, whatever the process)
+    import subprocess, sys
+    code = ("from iht_bringup.graph import claim_domain; import sys; "
+            f"print(claim_domain({{}}, domains=range(60, 64), lock_dir={str(tmp_path)!r})[0])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "63", out.stdout + out.stderr

@@ -3,6 +3,7 @@ hand, the raw path through binarizer_node, clean shutdown; the sim_graph command
 input."""
 import json
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -295,6 +296,69 @@ def test_a_node_stuck_at_shutdown_is_killed_with_its_stack_in_the_log(tmp_path):
     assert codes == {"hangs": -9}
     text = log.read_text()
     assert "in close" in text and "in run_node" in text, text   # faulthandler's stack: where it hung
+    if shutil.which("gdb"):   # and the native stacks: the C call a hung teardown waits in
+        native = text.split("# native stacks (gdb -p ", 1)[-1]
+        assert re.search(r"Thread \d+ .*\n#0 ", native) and "python" in native.lower(), text
+
+
+STOPS = '''
+import signal, sys, time
+name, linger_s = sys.argv[1], float(sys.argv[2])
+stop = []
+signal.signal(signal.SIGINT, lambda *_: stop.append(time.time()))
+print("ready", flush=True)
+while not stop:
+    time.sleep(0.01)
+print(f"SIGINT at {stop[0]:.6f}", flush=True)
+time.sleep(linger_s)   # a stop that takes a while (a driver's safe shutdown)
+print(f"exit at {time.time():.6f}", flush=True)
+'''
+
+
+class StopProc(ScriptProc):
+    def __init__(self, name, linger_s):
+        super().__init__(name, STOPS)
+        self.linger_s = linger_s
+
+    def command(self):
+        return [*super().command(), self.name, str(self.linger_s)]
+
+
+def test_the_recorder_is_stopped_after_every_other_process_has_exited(tmp_path):
+    """Supervisor.stop: recorder_node gets its SIGINT only after the others have exited (it takes
+    their last messages, and its DDS teardown does not overlap theirs), though it is started before
+    them here; the others are stopped together, in the reverse order of the graph's list."""
+    procs = [StopProc("sim_node", 0.6), StopProc("recorder_node", 0.0), StopProc("policy_node", 0.3)]
+    sup = Supervisor(procs, tmp_path / "logs", echo=lambda *_: None)
+    sup.start([procs[1], procs[0], procs[2]])
+    for p in procs:
+        t_end = time.monotonic() + 30
+        while "ready" not in sup.log_path(p.name).read_text().splitlines():   # (line 1: the command)
+            assert time.monotonic() < t_end
+            time.sleep(0.05)
+    assert sup.stop(timeout_s=5.0) == {"sim_node": 0, "recorder_node": 0, "policy_node": 0}
+
+    def stamp(name, what):
+        return float(re.search(rf"{what} at ([\d.]+)", sup.log_path(name).read_text()).group(1))
+    others_exit = max(stamp("sim_node", "exit"), stamp("policy_node", "exit"))
+    assert stamp("recorder_node", "SIGINT") >= others_exit - 0.01   # (clock resolution)
+    assert stamp("policy_node", "SIGINT") <= stamp("sim_node", "SIGINT") + 0.2   # one stage, not one by one
+
+
+def test_a_recorder_killed_after_closing_its_bag_is_a_warning_not_lost_data(tmp_path):
+    """sim_graph.teardown_hang: a recorder killed in the middleware's teardown after its closing
+    line lost nothing (a warning, the bag checked as usual); killed before it, or exited by
+    itself, it is not a teardown hang."""
+    from iht_bringup.sim_graph import teardown_hang
+    log = tmp_path / "recorder_node.log"
+    log.write_text("# recorder_node --ros-args\n[INFO] [1.0] [recorder_node]: recording 10 topics\n")
+    assert teardown_hang({"recorder_node": -9}, log) is None   # killed with its bag open
+    log.write_text(log.read_text() + "[recorder_node] bag closed: /x/bag (4784 messages: {'/clock': 1488})\n")
+    hung = teardown_hang({"sim_node": 0, "recorder_node": -9}, log)
+    assert hung and "after it had closed its bag" in hung and "exit code -9" in hung and str(log) in hung
+    assert teardown_hang({"recorder_node": 0}, log) is None
+    assert teardown_hang({"recorder_node": 1}, log) is None     # an error of its own, not a kill
+    assert teardown_hang({"sim_node": -9}, log) is None
 
 
 def test_a_bag_that_does_not_hold_its_counts_is_an_error_not_a_note(tmp_path):
@@ -360,3 +424,17 @@ def test_a_killed_recorders_bag_is_reindexed_and_reported(tmp_path):
     assert lines == [f"[sim_graph] ERROR: {errors[0]}"]
     with Reader(bag) as r:
         assert r.message_count == 200
+
+
+def test_a_hole_in_the_episodes_poses_is_named_with_where_it_is():
+    """sim_graph.pose_gap (the supervisor's poses and the bag's): poses every 4 ms cover an
+    episode; a 0.3 s hole inside it, a late first pose or an early last one are named."""
+    import numpy as np
+    from iht_bringup.sim_graph import pose_gap
+    t = np.arange(0.6, 3.6 + 1e-9, 0.004)
+    assert pose_gap(t, 0.6, 3.6) is None
+    hole = t[(t < 2.0) | (t > 2.3)]
+    assert pose_gap(hole, 0.6, 3.6) == "a gap of 0.304 s from 1.996 to 2.300 s inside the episode [0.600, 3.600] s"
+    assert pose_gap(t[t > 0.8], 0.6, 3.6).startswith("a gap of 0.20")           # late at the start
+    assert "to 3.600 s" in pose_gap(t[t < 3.4], 0.6, 3.6)                      # the end missing
+    assert pose_gap(t[t < 3.4], 0.6, None) is None                             # to the last pose

@@ -39,8 +39,10 @@ def scalar_rows(rrd: Path, entity: str) -> int:
 @pytest.mark.slow
 def test_live_view_of_the_graph(tmp_path):
     rrd = tmp_path / "live.rrd"
-    viewer = subprocess.Popen([str(VIEWER), "--ros-args", "-p", f"rrd_path:={rrd}"], env=_env(tmp_path), cwd=tmp_path,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # nice 0: this measures what the viewer keeps up with; at its default niceness (+10) it yields
+    # to every normal process, and on a loaded machine skips more (834 of 901 beside the test suite)
+    viewer = subprocess.Popen([str(VIEWER), "--ros-args", "-p", f"rrd_path:={rrd}", "-p", "nice:=0"], env=_env(tmp_path),
+                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         lines = []
         deadline = time.monotonic() + 60
@@ -71,6 +73,27 @@ def test_live_view_of_the_graph(tmp_path):
     print(f"live viewer .rrd: {before} chunks as written, {after} compacted ({chunks})")
 
 
+def test_the_viewer_yields_the_cpu_to_the_control_path(tmp_path):
+    viewer = subprocess.Popen([str(VIEWER), "--ros-args", "-p", f"rrd_path:={tmp_path / 'v.rrd'}"], env=_env(tmp_path),
+                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any("viewing the graph" in ln for ln in lines):
+            lines.append(viewer.stdout.readline())
+        assert any("viewing the graph" in ln for ln in lines), "".join(lines)
+        # every thread, DDS's (started before the node) and rerun's, at niceness +10
+        nices = {int(open(f"/proc/{viewer.pid}/task/{t}/stat").read().rsplit(")", 1)[1].split()[16])
+                 for t in os.listdir(f"/proc/{viewer.pid}/task")}
+        assert nices == {min(19, os.nice(0) + 10)}, nices
+        viewer.send_signal(signal.SIGINT)
+        out, _ = viewer.communicate(timeout=30)
+    finally:
+        if viewer.poll() is None:
+            viewer.kill()
+    assert viewer.returncode == 0, out
+
+
 def test_bag_replay_needs_no_graph(tmp_path):
     synth.write_synthetic_bag(tmp_path / "bag", duration_s=1.0, topics=["/allegro/joint_states", "/object/pose"])
     r = subprocess.run([str(VIEWER), "--bag", str(tmp_path / "bag"), "--rrd", str(tmp_path / "r.rrd")],
@@ -83,6 +106,9 @@ def test_nowhere_to_send_is_a_clear_error(tmp_path):
     r = subprocess.run([str(VIEWER), "--ros-args", "-p", 'rrd_path:=""', "-p", "serve:=false"], env=_env(tmp_path),
                        cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "set at least one of rrd_path, connect_url, serve" in r.stdout + r.stderr
+    r = subprocess.run([str(VIEWER), "--ros-args", "-p", "nice:=20"], env=_env(tmp_path), cwd=tmp_path,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "nice must be in [0, 19], got 20" in r.stdout + r.stderr, r.stdout + r.stderr
 
 
 def _changed(a, b) -> float:

@@ -25,6 +25,7 @@ setup(
             "recorder_node = iht_bringup.recorder_node:main",
             "viewer_node = iht_bringup.viewer_node:main",
             "sim_graph = iht_bringup.sim_graph:main",
+            "replay_node = iht_bringup.replay_node:main",
         ],
     },
 )

@@ -132,3 +132,30 @@ def test_held_world_then_the_driver_holds_the_grasp_over_can(wired):
     # the hold was released by the driver's torque, after System ON
     names = [n for _, n, _ in ww.emu.events if n != "torque"]
     assert names.index("system_on") < names.index("hold_released")
+
+
+def test_the_emulators_own_lateness_is_logged_and_a_wire_stall_is_not():
+    """A freeze (the emulator not running: physics and reports) is one late position report with
+    the freeze's length; a CAN stall (reports due and dropped on the wire) is none: the first is
+    the simulator's lateness, the second a fault of the wire it emulates."""
+    from tactile_iht.hw.allegro_emulator import AllegroEmulator
+    emu = AllegroEmulator(PythonCanTransport("virtual", f"late{os.getpid()}"))
+    emu.period_ms = (3, 0, 0)        # as the driver commands: positions every 3 ms
+    emu.start()
+    try:
+        time.sleep(0.3)
+        t_freeze = time.monotonic()
+        emu.inject("freeze", 0.08)
+        time.sleep(0.4)
+        t_stall = time.monotonic()
+        emu.inject("stall", 0.08)
+        time.sleep(0.4)
+    finally:
+        emu.stop()
+    long = [(t, g) for t, g in emu.late_reports if g >= 0.05]   # (shorter ones: this machine's load)
+    assert len(long) == 1, emu.late_reports
+    t, gap = long[0]
+    assert 0.08 <= gap < 0.12 and t_freeze + 0.08 <= t < t_freeze + 0.12 and t < t_stall, (t - t_freeze, gap)
+    # the stall: reports kept their period (each gap below 50 ms) and the freeze's one is the longest
+    i = [k for k, g in enumerate(emu.position_send_gaps) if g >= 0.05]
+    assert len(i) == 1 and emu.position_send_gaps[i[0]] == pytest.approx(gap)

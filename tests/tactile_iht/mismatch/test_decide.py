@@ -114,3 +114,60 @@ def test_an_added_effect_must_beat_the_reproducibility_floor_in_some_group():
     assert _above_floor(before, {"_all": 934.0, "q": 840.0, "obj": 94.0}, floor)
     # "_all" is not a group: a large total gain spread under each group's floor does not count
     assert not _above_floor(before, {"_all": 800.0, "q": 801.0, "obj": 96.0}, floor)
+
+
+def test_explained_only_when_every_held_out_group_is_within_the_threshold():
+    """issue 17: a delay + dry friction case read `explained` at 23x noise on the joints (most of
+    the excess was gone, so no group was `unexplained`). Any group above the threshold is
+    `partly_explained`, and the multiple is printed beside the verdict."""
+    from tactile_iht.mismatch.analyze import Analysis, residual_line, verdict
+    a = Analysis(accepted=[{"effects": [{"effect": "coulomb"}]}])
+    a.residual = {"after": {"held": {"q": 23.0, "obj": 1.1}}}
+    a.above_threshold = [{"group": "q", "held_rms_norm": 23.0, "threshold": 1.5}]
+    assert verdict(a) == "partly_explained"
+    assert residual_line(a) == "held-out q 23.0x noise (threshold 1.5x)"
+    a.above_threshold = []
+    a.residual = {"after": {"held": {"q": 1.2, "obj": 1.1}}}
+    assert verdict(a) == "explained" and "largest: q 1.2x noise" in residual_line(a)
+
+
+def test_a_constant_is_told_apart_from_a_line_in_the_angle():
+    from tactile_iht.mismatch.signatures import constant_share, line_share
+    rng = np.random.default_rng(0)
+    x_t, x_h = rng.uniform(-1, 1, (500, 2)), rng.uniform(-1, 1, (400, 2))
+    off = np.array([3.0, 0.0])                       # a reading offset on one joint
+    assert constant_share(off + 0 * x_t, off + 0 * x_h) == pytest.approx(1.0)
+    assert line_share(off + 0 * x_t, x_t, off + 0 * x_h, x_h) == pytest.approx(1.0)
+    slope = np.array([2.0, 1.0])                     # a spring: a line through zero in the angle
+    assert constant_share(slope * x_t, slope * x_h) < 0.05
+    assert line_share(slope * x_t, x_t, slope * x_h, x_h) == pytest.approx(1.0)
+
+
+def test_each_parameter_has_its_own_unit():
+    # the report's unit column read "0.02 kg, Hz" for the internal mass
+    from types import SimpleNamespace
+    from tactile_iht.mismatch.analyze import _summary
+    from tactile_iht.mismatch.library import BY_NAME
+    f = SimpleNamespace(theta=np.array([0.02, 4.0]), se=np.array([0.001, 0.1]), dbic=-50.0, n=100, n_eff=50.0,
+                        rss0=2.0, rss=1.0, held_rss0=2.0, held_rss=1.0, held_gain=0.5, blocks={})
+    [e] = _summary(f, [BY_NAME["internal_mass"]])["effects"]
+    assert e["params"]["m"]["unit"] == "kg" and e["params"]["f"]["unit"] == "Hz"
+
+
+def test_a_weakly_excited_effect_that_is_named_says_why_both_hold(tmp_path):
+    from tactile_iht.mismatch.analyze import Analysis
+    from tactile_iht.mismatch.report import write_report
+    loc = {"channels": [{"channel": "joint_1.0", "rms": 3.0}], "windows": [], "regimes": {}}
+    a = Analysis(verdict="partly_explained", locate={"before": loc, "after": loc},
+                 accepted=[{"effects": [{"effect": "object_mass", "unit": "-", "weakly_excited_but_named": "WHY",
+                                          "params": {"scale": {"value": 2.0, "ci95": [1.9, 2.1], "unit": "-"}}}],
+                            "dbic": -40.0, "held_gain": 0.3}],
+                 unidentifiable={"object_mass": "weakly excited: the object barely moves"},
+                 above_threshold=[{"group": "q", "held_rms_norm": 3.0, "threshold": 1.5}])
+    a.residual = {g: {"train": {"q": 3.0}, "held": {"q": 3.0}} for g in ("before", "after")}
+    write_report(a, tmp_path)
+    md = (tmp_path / "report.md").read_text()
+    assert "**Verdict: partly_explained** (held-out q 3.0x noise (threshold 1.5x))" in md
+    assert "object_mass: named although weakly excited:** WHY" in md
+    assert "- object_mass: weakly excited: the object barely moves (named nevertheless" in md
+    assert "| object_mass | scale | 2 - |" in md

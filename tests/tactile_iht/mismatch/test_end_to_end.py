@@ -123,3 +123,55 @@ def test_a_com_offset_along_gravity_is_reported_as_not_identified(tmp_path):
     assert np.linalg.norm(est - across) < 0.3 * np.linalg.norm(across)
     write_report(a, tmp_path)
     assert "com_offset: not identified:" in (tmp_path / "report.md").read_text()
+
+
+def test_a_per_joint_encoder_offset_is_named_with_its_values():
+    """issue 17 item 6: a calibration error on six joints (the truth: MuJoCo's joint `ref`, which the
+    position servo and the reading share; the tool: its PD bias and reading shift) is named
+    encoder_offset with every injected value within 20 %."""
+    o = np.zeros(16)
+    o[[1, 5, 9, 13, 2, 6]] = [0.05, -0.04, 0.06, 0.05, 0.04, -0.05]
+    eff = {"encoder_offset": {"o": o.tolist(), "joints": list(range(16))}}
+    tr, _ = generate("free", eff, 24, 8.0, "excite")
+    ho, _ = generate("free", eff, 1024, 5.0, "task")
+    a = analyze(SceneConfig(object="none"), [tr], [ho], progress=lambda s: None)
+    assert a.accepted[0]["effects"][0]["effect"] == "encoder_offset"
+    inj = np.flatnonzero(o)
+    np.testing.assert_allclose(a.state.engine.encoder_offset[inj], o[inj], rtol=0.2)
+    assert np.all(np.abs(a.state.engine.encoder_offset[o == 0]) < 0.01)   # measured: 0.0081 at most
+    assert a.verdict == ("partly_explained" if a.above_threshold else "explained")
+
+
+def test_delay_with_dry_friction_both_within_20_percent():
+    """issue 17 item 6: an actuation delay (30 ms) with dry friction (0.03 N*m) on a free hand. The
+    greedy rounds held the delay found first (32 ms) while fitting the friction, which came out 25 %
+    low; the joint refit of everything fitted (analyze._polish) gives both within 20 %. The delay's
+    name stays ambiguous (joint streams alone cannot tell actuation from sensor delay)."""
+    eff = {"actuation_delay": {"d": 0.03}, "coulomb": {"Fc": 0.03}}
+    tr, _ = generate("free", eff, 410, 12.0, "excite")
+    ho, _ = generate("free", eff, 5410, 6.0, "task")
+    a = analyze(SceneConfig(object="none"), [tr], [ho], progress=lambda s: None)
+    assert [e["effect"] for x in a.accepted for e in x["effects"]] == ["coulomb"]
+    assert set(a.ambiguous[0]["alternatives"]) == {"actuation_delay", "sensor_delay"}
+    assert max(a.state.engine.act_delay, a.state.sensor.sensor_delay) == pytest.approx(0.03, rel=0.2)
+    fitted = a.ambiguous[0]["effects"][0]["effect"]                  # the report shows the refitted value
+    assert a.ambiguous[0]["estimates"][fitted]["d"] == pytest.approx(0.03, rel=0.2)
+    np.testing.assert_allclose(a.state.engine.coulomb[FLEX], 0.03, rtol=0.2)
+    # honest verdict: the held-out joints are left above noise (model-form error), so not `explained`
+    assert a.verdict == ("partly_explained" if a.above_threshold else "explained")
+
+
+def test_a_reading_offset_the_servo_does_not_see_is_described_as_a_constant_not_a_torque():
+    """issue 17: a constant reading offset on one joint (added to the recorded angles, the servo on
+    the true angle: not the library's encoder offset) was abstained on but described as "a
+    position-dependent torque"."""
+    tr, _ = generate("free", {}, 24, 8.0, "excite")
+    ho, _ = generate("free", {}, 1024, 5.0, "task")
+    for r in (tr, ho):
+        r.q = r.q.copy()
+        r.q[:, 5] += 0.02
+    a = analyze(SceneConfig(object="none"), [tr], [ho], progress=lambda s: None)
+    assert a.verdict == "unexplained" and a.accepted == []
+    [q] = [u for u in a.unexplained if u["group"] == "q"]
+    assert q["constant_share"] >= 0.9 and q["structure"].startswith("a constant offset in each joint's reading")
+    assert "torque" not in q["outside_library"].split("(")[0]

@@ -31,9 +31,60 @@ def test_clock_jump_backwards_and_gap():
     with pytest.raises(RecordingError, match="clock jump in /allegro/joint_states"):
         validate(r)
     r = _rec()
-    r.t_cmd = r.t_cmd.copy(); r.t_cmd[60:] += 2.0
-    with pytest.raises(RecordingError, match="clock jump or dropout in /allegro/joint_cmd"):
+    r.t_js = r.t_js.copy(); r.t_js[900:] += 2.0
+    with pytest.raises(RecordingError, match="clock jump or dropout in /allegro/joint_states"):
         validate(r)
+
+
+def test_a_pause_in_the_commands_is_a_held_target_not_a_refusal():
+    # issue 17: "3.300 s without samples on /allegro/joint_cmd ... split the recording there" was a
+    # refusal; the driver holds the last target through a pause, as the replay's zero-order hold does
+    r = _rec(10.0)
+    keep = (r.t_cmd < 3.0) | (r.t_cmd > 6.3)
+    r.t_cmd, r.q_cmd = r.t_cmd[keep], r.q_cmd[keep]
+    [w] = validate(r)
+    assert "pauses 1 time(s) (longest 3.350 s, first after t = 2.950 s)" in w and "held" in w
+
+
+def _bag_like(tmp_path):
+    """A robot-like bag (commands on /allegro/joint_cmd only): joint states from t = 0, the first
+    command at 0.6 s, the last at 5.95 s, joint states on to 9.25 s (the policy stopped), and the
+    first three joint states sharing one stamp with different content (a re-stamped start)."""
+    from tactile_iht.mismatch.bagio import to_bag
+    r = _rec(9.25)
+    keep = (r.t_cmd >= 0.6 - 1e-9) & (r.t_cmd < 6.0 - 1e-9)
+    r.t_cmd, r.q_cmd = r.t_cmd[keep], r.q_cmd[keep]
+    r.t_js = r.t_js.copy(); r.t_js[1:3] = r.t_js[0]
+    r.q = r.q.copy(); r.q[1:3] += 1e-3
+    d = tmp_path / "run_a" / "bag"
+    to_bag(r, d)
+    return d, r
+
+
+def test_a_graph_bag_is_trimmed_to_its_commands_with_a_line_and_named_by_its_path(tmp_path):
+    from tactile_iht.mismatch.bagio import from_bag
+    d, r = _bag_like(tmp_path)
+    rec = from_bag(d)
+    assert rec.name == str(d)                                       # not "bag"
+    assert np.all(np.diff(rec.t_js) > 0)                            # the repeated stamp: last kept
+    assert rec.t_js[0] == pytest.approx(0.6, abs=1e-6)              # lead before the first command cut
+    assert rec.t_js[-1] == pytest.approx(5.95 + 0.05, abs=2e-3)     # tail after the last command cut
+    w = validate(rec)
+    assert any("2 sample(s) with a repeated timestamp" in x and x.startswith(str(d)) for x in w), w
+    assert any("trimmed the first 0.600 s" in x for x in w) and any("trimmed the last 3.2" in x for x in w), w
+
+
+def test_cli_a_config_for_another_object_is_one_line_exit_2_nothing_written(tmp_path, capsys):
+    r = _rec()
+    r.meta = {"object": "hammer"}
+    p = r.save(tmp_path / "rec.npz")
+    cfg = tmp_path / "sim.yaml"
+    cfg.write_text("object: cylinder\n")
+    out = tmp_path / "o"
+    assert main([str(p), str(p), "--config", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "recorded with object 'hammer'" in err and "'cylinder'" in err
+    assert not out.exists()
 
 
 def test_mismatched_joint_names():
@@ -99,6 +150,7 @@ def test_start_speed_is_the_line_through_the_first_quarter_second():
 def test_an_object_moving_at_the_start_is_warned_about_a_resting_one_is_not():
     w = validate(_with_object(0.003))
     assert len(w) == 1 and w[0].startswith("r: the object is moving at 3.0 mm/s") and "settled grasp" in w[0]
+    assert "start the recorder while the hand holds the object still" in w[0]   # what to record instead
     assert validate(_with_object(0.0)) == []
     assert validate(_with_object(0.0002)) == []      # 0.2 mm/s: below the 0.5 mm/s threshold
 

@@ -75,3 +75,29 @@ def test_tool_model_takes_the_configs_com_offset_as_the_scene_does():
     b = SceneIndex.of(m).obj_body
     np.testing.assert_allclose(m.body_ipos[b], scene.body_ipos[b], atol=1e-12)
     assert m.body_simple[b] == 0 and not m.dof_simplenum[m.body_dofadr[b]:m.body_dofadr[b] + 6].any()
+
+
+def test_the_replay_runs_on_the_joint_states_grid_not_on_their_first_stamp():
+    """The generator samples joint states at k/300 s with 0.4 ms jitter; its first stamp (seed 3)
+    is 0.59 ms after the physics grid. A replay anchored on that stamp put a third of the commands
+    one step early or late: 1.5 mrad RMS on a clean free recording (26x noise, `unexplained`)."""
+    from tactile_iht.mismatch.model import Channel, State
+    from tactile_iht.mismatch.replay import grid_origin
+    dt = 1.0 / 300.0
+    rng = np.random.default_rng(1)
+    err = []
+    for _ in range(100):
+        t = np.arange(0.0, 6.0, dt) + rng.normal(0, 4e-4, 1800)
+        t = np.sort(t[rng.random(len(t)) > 0.01]) + 7.0        # dropped samples, any clock offset
+        g = grid_origin(t, dt)
+        assert abs(g - t[0]) <= 0.5 * dt + 1e-12                  # the grid point nearest the first stamp
+        err.append((g - 7.0 + 0.5 * dt) % dt - 0.5 * dt)
+    # the median of 1800 phases: 1.2533 * 0.4 ms / sqrt(1800) = 11.8 us
+    assert np.sqrt(np.mean(np.square(err))) < 15e-6
+    assert grid_origin(np.arange(0, 5, dt) + 12.345, dt) == 12.345   # exact stamps: the first one
+    rec, _ = generate("free", {}, 3, 6.0, "excite")
+    assert rec.t_js[0] > 5e-4
+    rep = Replayer(SceneConfig(object="none"), rec)
+    ch = Channel(rep)
+    r = ch.residual(ch.predict(rep.run([EngineParams()])[0], State()))["q"]
+    assert np.sqrt(np.mean(r ** 2)) < 1e-4, np.sqrt(np.mean(r ** 2))   # 4.7e-5 (noise 3e-5 + ticks); was 1.5e-3

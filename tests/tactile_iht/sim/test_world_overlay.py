@@ -82,3 +82,24 @@ def test_world_raw_field_goes_through_the_field_effects(tmp_path):
 def test_bad_overlay_path_fails_at_configuration(tmp_path):
     with pytest.raises(ValueError, match=r"overlay file '.*nope.yaml' does not exist"):
         WorldConfig(overlay=str(tmp_path / "nope.yaml"))
+
+
+def test_a_command_delay_acts_on_the_episode_not_on_the_grasp(tmp_path):
+    """The scripted grasp is the set-up of a hand at rest: with a 30 ms command delay the world
+    starts in exactly the undelayed world's state (it settled 2.3 mrad away when the grasp itself
+    ran delayed); the episode's commands then arrive 9 physics steps (30 ms) late."""
+    ov = {"mismatch_overlay": 1, "engine": {"command_delay_s": 0.03}}
+    plain = World(WorldConfig(object="cylinder", tactile_noise=False))
+    held = World(WorldConfig(object="cylinder", tactile_noise=False))
+    late = World(WorldConfig(object="cylinder", tactile_noise=False, overlay=write(tmp_path, ov)))
+    assert np.array_equal(late.data.qpos, plain.data.qpos) and np.array_equal(late.data.qvel, plain.data.qvel)
+    tgt = plain.target
+    tgt[[1, 5, 9]] += 0.2
+    plain.set_target(tgt)
+    late.set_target(tgt)
+    same, moved = [], []
+    for k in range(20):
+        plain.step(), held.step(), late.step()
+        (same if k < 9 else moved).append(np.abs(late.data.qpos - held.data.qpos).max())
+    assert max(same) == 0.0, same                       # the command has not arrived: the held world
+    assert min(moved[1:]) > 0 and np.abs(late.data.qpos - plain.data.qpos).max() > 0, moved   # then it acts, late

@@ -1,6 +1,7 @@
 """allegro_node: the Allegro Hand V4 over CAN, as a lifecycle node (configure = bus up, hand info
 and a full position set; activate = torque allowed; deactivate = zero torque), with the 300 Hz PD
-in its own thread (tactile_iht.hw.allegro_hand). /allegro/joint_cmd (targets by joint name) in,
+in a driver core process of its own (tactile_iht.hw.allegro_core; ``driver_process:=false`` runs
+it in threads of this process, tactile_iht.hw.allegro_hand). /allegro/joint_cmd (targets by joint name) in,
 /allegro/joint_states (rad, rad/s, commanded N*m) out at the PD rate, /diagnostics at 1 Hz.
 
 With auto_configure/auto_activate (defaults) it brings itself up without a lifecycle manager and
@@ -20,9 +21,9 @@ from rclpy.lifecycle import State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 
 from tactile_iht import constants as C
+from tactile_iht.hw.allegro_core import HandProcess, transport_for
 from tactile_iht.hw.allegro_hand import (AllegroConfig, AllegroHand, CommandError, ConfigureError, HandState,
                                          apply_realtime)
-from tactile_iht.hw.can_transport import PythonCanTransport
 from iht_ros.rosutil import (COMMAND_QOS, SENSOR_QOS, JointOrderError, declare_config, joint_state_msg,
                                  joint_vector, run_node, stamp_from_seconds)
 
@@ -45,7 +46,11 @@ class AllegroNode(LifecycleNode):
         self.get_logger().info(f"allegro_node on {self.cfg.can_interface}:{self.cfg.can_channel}")
         if rt_error:
             self.get_logger().warning(rt_error)
-        self.hand = AllegroHand(self.cfg, self._transport, on_state=self._publish_state, log=self._log)
+        if self.cfg.driver_process:   # (started before the freeze below, its pipes' threads too)
+            self.hand = HandProcess(self.cfg, on_state=self._publish_state, log=self._log)
+        else:
+            self.hand = AllegroHand(self.cfg, lambda: transport_for(self.cfg), on_state=self._publish_state,
+                                    log=self._log)
         self.state_pub = self.create_publisher(JointState, C.TOPIC_JOINT_STATES, SENSOR_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, 10)
         self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
@@ -60,16 +65,13 @@ class AllegroNode(LifecycleNode):
             self._auto = self.create_timer(self.cfg.retry_s, self._auto_bringup)
             self._first = self.create_timer(0.05, self._first_bringup)
 
-    def _transport(self) -> PythonCanTransport:
-        c = self.cfg
-        kw = {"port": c.can_udp_port} if c.can_interface == "udp_multicast" else {}
-        return PythonCanTransport(c.can_interface, c.can_channel, c.can_bitrate, **kw)
-
     def _log(self, level: str, msg: str) -> None:
         self._log_queue.append((level, msg))     # any thread; emitted by _drain_log on the executor
 
     def _drain_log(self) -> None:
         # one call site per severity: rclpy refuses a call site whose severity changes
+        if isinstance(self.hand, HandProcess):
+            self.hand.poll_logs()       # the core's lines come over with a call
         lg = self.get_logger()
         while self._log_queue:
             level, msg = self._log_queue.popleft()

@@ -17,3 +17,4 @@ allegro_node:
     temperature_limit_c: 70.0
     auto_configure: true
     auto_activate: true
+    driver_process: true          # CAN, PD and watchdogs in a process of their own (no GIL shared with the executor)

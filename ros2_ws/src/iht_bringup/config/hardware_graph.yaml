@@ -1,5 +1,8 @@
 # Overrides for the robot graph (loaded after each node's own parameter file). Wall time
 # everywhere; device paths are set in the drivers' own files (reskin_node.yaml, allegro_node.yaml).
+# The control path (reskin_node, binarizer_node, policy_node) keeps normal scheduling here; each
+# has `realtime_priority` and `nice` for a robot PC where other load starves it (measurements and
+# the trade-off: docs/sim_graph.md "Stale inputs").
 policy_node:
   ros__parameters:
     use_sim_time: false

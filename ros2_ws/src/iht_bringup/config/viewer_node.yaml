@@ -10,3 +10,4 @@ viewer_node:
     tactile_topic: /reskin/tactile
     hand_hz: 30.0
     scene_object: cylinder_train
+    nice: 10                     # an observer: yields the CPU to the control path on a loaded machine

@@ -127,6 +127,36 @@ def dds_env(loopback: bool = True, environ: dict | None = None) -> dict[str, str
     return env
 
 
+SIM_DOMAINS = range(60, 102)   # ROS_DOMAIN_IDs for simulated graphs: not the default 0; <= 101 keeps
+                               # every domain's DDS ports below Linux's ephemeral range
+
+
+def claim_domain(environ: dict | None = None, domains=SIM_DOMAINS, lock_dir: str | None = None) -> tuple[int, object]:
+    """A ROS_DOMAIN_ID of its own for a simulated graph, so that it neither hears nor commands
+    another graph on this machine (a robot's graph on the default domain, or another simulation:
+    two sim_graph runs on one machine recorded each other's /policy/action and /allegro/joint_cmd,
+    and one replay's sim_node followed the other's policy). The environment's ROS_DOMAIN_ID if set
+    (the user's choice; not locked); else the first of `domains` that no other process holds, held
+    by an flock on <tmp>/iht_sim_graph.domain<N>.lock until the returned handle is closed or the
+    process ends. (domain, handle or None). RuntimeError if every domain is taken."""
+    import fcntl
+    import tempfile
+    environ = os.environ if environ is None else environ
+    if environ.get("ROS_DOMAIN_ID", "").strip():
+        return int(environ["ROS_DOMAIN_ID"]), None
+    lock_dir = lock_dir or tempfile.gettempdir()
+    for d in domains:
+        f = open(os.path.join(lock_dir, f"iht_sim_graph.domain{d}.lock"), "a")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        return d, f
+    raise RuntimeError(f"every ROS_DOMAIN_ID in {domains.start}-{domains.stop - 1} is held by another simulated graph "
+                       f"on this machine; set ROS_DOMAIN_ID to choose one")
+
+
 def utc_stamp() -> str:
     return time.strftime(RUN_STAMP, time.gmtime())
 

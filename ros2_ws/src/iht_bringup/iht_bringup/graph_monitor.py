@@ -6,6 +6,7 @@ Runs its own executor in a background thread so callers stay free to supervise p
 """
 from __future__ import annotations
 
+import os
 import struct
 import threading
 import time
@@ -43,6 +44,13 @@ TOPICS = {
 SIGN_TOPICS = (C.TOPIC_RESKIN_TACTILE, "/sim/reskin/model_tactile")
 
 
+def _add_nice(tid: int, nice: int) -> None:
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+    except (ProcessLookupError, PermissionError):   # a thread that ended; raising needs no privilege
+        pass
+
+
 class GraphMonitor:
     """Start with :meth:`start`, read the arrays any time, :meth:`stop` at the end.
 
@@ -53,10 +61,18 @@ class GraphMonitor:
     machine keeps up best with the fewest topics: the supervisor takes the object poses and the
     policy's commands and actions, not the 300 Hz joint states and /clock.
     depth: subscription queue depth per topic (messages it may fall behind by before the oldest
-    are dropped)."""
+    are dropped).
+    nice: added to the niceness of the monitor's spin thread (the Python callbacks, its cost): a
+    listener that must yield the CPU to the graph it watches, as the supervisor's does. DDS's
+    receive threads keep their priority and fill the deep queues meanwhile (niced too, they lost
+    poses under load: gaps in a --fast run beside two busy processes), and the calling thread
+    keeps its own, which the processes it starts inherit."""
 
     def __init__(self, name: str = "graph_monitor", keep_tactile: bool = False, keep_joints: bool = True,
-                 topics=None, depth: int = 500) -> None:
+                 topics=None, depth: int = 500, nice: int = 0) -> None:
+        if not 0 <= int(nice) <= 19:
+            raise ValueError(f"GraphMonitor: nice must be in [0, 19], got {nice}")
+        self.nice = int(nice)
         self._own_context = not rclpy.ok()
         if self._own_context:
             # No rclpy signal handlers: the supervisor's Ctrl-C must reach Python as
@@ -93,6 +109,8 @@ class GraphMonitor:
         self._running = False
 
     def _spin(self) -> None:
+        if self.nice:
+            _add_nice(threading.get_native_id(), self.nice)
         while self._running and rclpy.ok():
             self._exec.spin_once(timeout_sec=0.05)
 

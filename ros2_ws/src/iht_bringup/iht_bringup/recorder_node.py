@@ -140,10 +140,14 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {len(self.cfg.topics)} topics to {self.writer.path}")
         self._discover()
 
-    def _adapted_qos(self, topic: str, msgtype: str | None = None) -> tuple[QoSProfile, list[dict], str] | None:
-        """The QoS for topic's publishers (those of msgtype, if given), their offered profiles and
-        the reliability chosen; None without such a publisher."""
-        pubs = [p for p in self.get_publishers_info_by_topic(topic) if msgtype is None or p.topic_type == msgtype]
+    def _adapted_qos(self, topic: str, msgtype: str | None = None,
+                     publishers: list | None = None) -> tuple[QoSProfile, list[dict], str] | None:
+        """The QoS for topic's publishers (those of msgtype, if given; `publishers`: the graph's
+        list already taken, else it is queried), their offered profiles and the reliability chosen;
+        None without such a publisher."""
+        if publishers is None:
+            publishers = self.get_publishers_info_by_topic(topic)
+        pubs = [p for p in publishers if msgtype is None or p.topic_type == msgtype]
         if not pubs:
             return None
         profiles = [p.qos_profile for p in pubs]
@@ -183,14 +187,17 @@ class RecorderNode(Node):
         for topic in self.cfg.topics:
             # The publishers' types, not the graph's: the graph also lists this node's own
             # subscription (contract topics are subscribed before any publisher exists).
-            types = sorted({p.topic_type for p in self.get_publishers_info_by_topic(topic)})
+            # One look at the graph per topic: a second query could find the publisher gone (the
+            # graph stopping node by node), which ended the recorder with a TypeError at a stop.
+            publishers = self.get_publishers_info_by_topic(topic)
+            types = sorted({p.topic_type for p in publishers})
             if not types:
                 continue
             msgtype = TOPIC_TYPES.get(topic) or types[0]
             if msgtype not in types:
                 self._refuse(topic, f"{topic} is published as {types}, expected {msgtype}; not recorded")
                 continue
-            qos, offered, reliability = self._adapted_qos(topic, msgtype)
+            qos, offered, reliability = self._adapted_qos(topic, msgtype, publishers)
             if topic in self._subs:
                 if self._subs[topic][1] == "reliable" and reliability != "reliable":
                     # A best-effort publisher joined: a reliable subscription would never match it.

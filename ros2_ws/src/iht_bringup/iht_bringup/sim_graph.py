@@ -30,13 +30,24 @@ Exit code 0 = the graph ran and stopped cleanly, the episode's start and poses a
 with --record, the bag holds what the recorder wrote: a bag whose metadata.yaml, MCAP summary,
 indexes, records and the recorder's closing line disagree on the message counts
 (tactile_iht.io.verify_bag) is an ERROR line and exit code 1, as is a start or a pose stream the
-supervisor cannot vouch for.
+supervisor cannot vouch for. With --wire, a driver fault during the episode is an error unless
+it was injected (--fault); a feedback fault that follows a pause of the world's own position
+reports (wire_world_node's diagnostics: the simulator did not keep real time) is said to be that,
+with exit code 3: the run measured the machine, not the graph.
 
 --wire runs the robot's graph instead (graph.hardware_graph: reskin_node, binarizer_node,
 allegro_node with its 300 Hz PD over CAN, policy_node; + recorder, viewer) against the same world
 at the wire level (sim_bridge wire_world_node: the Allegro V4 emulator on python-can
 udp_multicast, the ReSkin board on a pty, motion capture on /object/pose), inside a private
 network namespace (wire_graph). Wall time; the world is held until ~/start (wire_world_node).
+
+--replay BAG runs a recording's commands again in policy_node's place (replay_node: the bag's
+/sim/joint_target, else its /allegro/joint_cmd, with their stamps), with the recording's labels
+(object, tilt, seed, mode) from sim_node's start, lockstep and as fast as possible (sim_node's
+command_timing "stamp": each command acts from the step at its stamp), until the recording's last
+joint state (and 1 s of wall time on, so that the recorder has caught up); with --overlay the
+simulator runs with that overlay and with --record the replay is a bag to compare (python -m
+tactile_iht.mismatch ... --graph-check, docs/mismatch.md).
 """
 from __future__ import annotations
 
@@ -55,10 +66,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .graph import NodeProc, dds_env, sim_graph, utc_stamp
+from .graph import NodeProc, claim_domain, dds_env, sim_graph, utc_stamp
 from . import wire_graph
 
 STARTUP_TIMEOUT_S = 90.0
+SUPERVISOR_NICE = 10
+"""The supervisor's listener yields the CPU to the graph (it cost 17 % of a core in a wire run,
+beside policy_node's 19 %); the nodes it starts keep their own scheduling."""
+DISCOVERY_SETTLE_S = 0.5
+"""Wall seconds between the listeners' readiness and the world's start (the writers' side of discovery)."""
+REPLAY_DRAIN_S = 1.0
+"""--replay: wall seconds the graph runs on after the supervisor heard the recording's end."""
+EXIT_WORLD_STALLED = 3
+"""--wire: a driver's feedback fault that the world's own pause explains (wire_graph.world_stall_behind)."""
 MAX_POSE_GAP_S = 0.05   # one control step: a longer gap in the poses means they were lost, not late
 
 
@@ -107,6 +127,7 @@ class Supervisor:
         self.env.update(dds_env(loopback_dds, self.env))   # DDS on this machine; sockets on 127.0.0.1
         self.env["PYTHONUNBUFFERED"] = "1"
         self.running: list[Running] = []
+        self.warnings: list[str] = []   # what went wrong without losing anything (summary.json)
 
     def log_path(self, name: str) -> Path:
         return self.log_dir / f"{name}.log"
@@ -141,12 +162,24 @@ class Supervisor:
                 raise GraphCrashed(f"{r.proc.name} exited with code {rc} while the graph was running: "
                                    f"{last_error_line(r.log_path)} (log {r.log_path})")
 
+    STOP_LAST = ("recorder_node",)
+    """Stopped after every other process has exited: the recorder takes the others' last messages,
+    and its DDS teardown does not run beside theirs (a fresh-clone CI run had recorder_node hang in
+    rclpy's destroy_node, after it had closed its bag, while the rest of the graph stopped)."""
+
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
-        """SIGINT every live process (reverse order of the graph's list, whatever order they were
-        started in), then SIGTERM, then SIGKILL. Returns name -> exit code (negative = killed by
-        that signal), in the graph's order."""
+        """Stop every live process: first all but STOP_LAST (in the reverse order of the graph's
+        list, whatever order they were started in), then STOP_LAST; each stage SIGINT, then
+        SIGTERM, then SIGKILL. Before a SIGKILL, the process's Python stacks (SIGUSR1,
+        iht_ros.rosutil.run_node) and, when gdb is installed, its native stacks go to its log.
+        Returns name -> exit code (negative = killed by that signal), in the graph's order."""
         order = {p.name: i for i, p in enumerate(self.procs)}
         ranked = sorted(self.running, key=lambda r: order.get(r.proc.name, len(order)))
+        self._stop([r for r in ranked if r.proc.name not in self.STOP_LAST], timeout_s)
+        self._stop([r for r in ranked if r.proc.name in self.STOP_LAST], timeout_s)
+        return {r.proc.name: r.popen.poll() for r in ranked}
+
+    def _stop(self, ranked: list[Running], timeout_s: float) -> None:
         for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
             live = [r for r in reversed(ranked) if r.popen.poll() is None]
             if not live:
@@ -154,13 +187,14 @@ class Supervisor:
             if sig != signal.SIGINT:
                 self.echo(f"[sim_graph] {', '.join(r.proc.name for r in live)} still running: sending {sig.name}")
             if sig == signal.SIGKILL:
-                # Before killing it: its Python stacks into its log (iht_ros.rosutil.run_node).
                 for r in live:
                     try:
                         r.popen.send_signal(signal.SIGUSR1)
                     except ProcessLookupError:
                         pass
                 time.sleep(0.5)
+                for r in live:
+                    native_stacks(r.popen.pid, r.log_path)
                 self.echo(f"[sim_graph] stacks of {', '.join(r.proc.name for r in live)} at the end of their logs in {self.log_dir}")
             for r in live:
                 try:
@@ -173,7 +207,27 @@ class Supervisor:
                     r.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        return {r.proc.name: r.popen.poll() for r in ranked}
+
+
+NATIVE_STACKS_TIMEOUT_S = 30.0
+
+
+def native_stacks(pid: int, log_path: Path) -> bool:
+    """Append every thread's native backtrace of process `pid` (gdb, attached in batch mode) to
+    `log_path`: where a hung C call (a DDS teardown) waits, which Python's stacks cannot show.
+    False (and nothing written) without gdb or when gdb cannot attach in time."""
+    import shutil
+    gdb = shutil.which("gdb")
+    if gdb is None:
+        return False
+    try:
+        r = subprocess.run([gdb, "-p", str(pid), "-batch", "-nx", "-q", "-ex", "thread apply all bt"],
+                           capture_output=True, text=True, timeout=NATIVE_STACKS_TIMEOUT_S)
+    except (subprocess.TimeoutExpired, OSError):
+        return False
+    with open(log_path, "a") as f:
+        f.write(f"# native stacks (gdb -p {pid}):\n{r.stdout}{r.stderr}")
+    return r.returncode == 0 and "Thread" in r.stdout
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, str]]:
@@ -257,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--checkpoint", default="", help="policy checkpoint; default: the packaged s3_axis.pt")
     ap.add_argument("--overlay", default="",
                     help="mismatch overlay YAML for sim_node (python -m tactile_iht.mismatch -> overlay.yaml)")
+    ap.add_argument("--replay", default="", metavar="BAG",
+                    help="replay BAG's commands instead of running the policy (its labels set object, tilt, seed, mode)")
     ap.add_argument("--real-time-factor", type=_real_time_factor, default=1.0, help="sim s per wall s, in [0, 100]")
     ap.add_argument("--fast", action="store_true",
                     help="as fast as possible in lockstep with the policy (real_time_factor 0, sim_node and policy_node lockstep)")
@@ -281,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "default <out>/reskin0")
     w.add_argument("--fault", action="append", default=[], metavar="DEVICE:KIND@T:ARG",
                    help="a device fault T s after the physics starts: reskin:unplug@8:1, can:stall@12:0.2, "
-                        "can:foreign@16:0 (tactile_iht.hw.wire_world)")
+                        "can:foreign@16:0, can:freeze@5:0.15 (the world itself stops running; tactile_iht.hw.wire_world)")
     ap.add_argument("--stop-timeout", type=_positive("s"), default=10.0, help="seconds from SIGINT to SIGTERM")
     ap.add_argument("--startup-timeout", type=_positive("s"), default=STARTUP_TIMEOUT_S,
                     help="wall seconds for the listeners to receive the simulation, and again for the policy to start acting")
@@ -291,7 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
 def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
     extra = parse_overrides(a.param)
     wire = getattr(a, "wire", False)
-    known = set(wire_graph.WIRE_NODES) if wire else {"sim_node", "binarizer_node", "policy_node", "recorder_node", "viewer_node"}
+    replay = getattr(a, "replay", "")
+    known = set(wire_graph.WIRE_NODES) if wire else {"sim_node", "binarizer_node", "policy_node" if not replay else "replay_node",
+                                                       "recorder_node", "viewer_node"}
     bad = sorted(set(extra) - known)
     if bad:
         raise ValueError(f"--param names unknown node(s) {bad}; nodes of the {'wire' if wire else 'sim'} graph: {sorted(known)}")
@@ -300,14 +358,45 @@ def make_graph(a: argparse.Namespace, out: Path) -> list[NodeProc]:
     sim = {"object": a.object, "tilt_deg": float(a.tilt), "seed": int(a.seed), "start_on_request": True,
            "real_time_factor": 0.0 if a.fast else float(a.real_time_factor), **({"lockstep": True} if a.fast else {}),
            **({"overlay": str(Path(a.overlay).resolve())} if a.overlay else {}),
+           **({"command_timing": "stamp", "lockstep": True, "real_time_factor": 0.0} if replay else {}),
            **extra.get("sim_node", {})}
     policy = {**({"checkpoint": str(Path(a.checkpoint).resolve())} if a.checkpoint else {}),
               **({"lockstep": True} if a.fast else {}), **extra.get("policy_node", {})}
     labels = f"object={a.object},tilt_deg={a.tilt:g},seed={a.seed},mode={a.mode}"
     recorder = {"output": str(out / "bag"), "labels": labels, **extra.get("recorder_node", {})}
     viewer = {"rrd_path": str(out / "viewer.rrd"), "scene_object": a.object, **extra.get("viewer_node", {})}
-    return sim_graph(a.mode, record=a.record, viewer=a.viewer, sim=sim, policy=policy, recorder=recorder,
-                     viewer_params=viewer, binarizer=extra.get("binarizer_node"))
+    procs = sim_graph(a.mode, record=a.record, viewer=a.viewer, sim=sim, policy=policy, recorder=recorder,
+                      viewer_params=viewer, binarizer=extra.get("binarizer_node"))
+    if replay:   # the recording's commands in the policy's place
+        from .graph import SIM_GRAPH_PARAMS
+        rp = NodeProc("replay_node", "iht_bringup", "replay_node", [("iht_bringup", "replay_node.yaml"), ("iht_bringup", SIM_GRAPH_PARAMS)],
+                      {"bag": str(Path(replay).resolve()), **extra.get("replay_node", {})})
+        procs = [rp if p.name == "policy_node" else p for p in procs]
+    return procs
+
+
+def apply_replay_labels(a: argparse.Namespace) -> dict:
+    """--replay: the recording's labels (object, tilt_deg, seed, mode) set the scene (they win over
+    the options); returns them. ValueError naming the bag when it cannot be read or has no commands."""
+    from tactile_iht.io import BagError, read_bag
+    from tactile_iht import constants as C
+    if a.wire:
+        raise ValueError("--replay: the wire level cannot replay (its drivers keep wall time)")
+    try:
+        bag = read_bag(a.replay, topics=[C.TOPIC_JOINT_CMD])
+    except (BagError, OSError) as e:
+        raise ValueError(f"--replay {a.replay}: {e}") from e
+    labels = dict(bag.labels)
+    if labels.get("object"):
+        a.object = _object(labels["object"])
+    if labels.get("tilt_deg") is not None:
+        a.tilt = _tilt(labels["tilt_deg"])
+    if labels.get("seed") is not None:
+        a.seed = _seed(labels["seed"])
+    if labels.get("mode") in ("tactile", "raw"):
+        a.mode = labels["mode"]
+    a.fast = True
+    return labels
 
 
 def check_options(a: argparse.Namespace) -> None:
@@ -321,12 +410,16 @@ def check_options(a: argparse.Namespace) -> None:
         parse_faults(a.fault)
     elif a.fault:
         raise ValueError("--fault needs --wire (device faults happen at the wire level)")
+    if getattr(a, "replay", ""):
+        apply_replay_labels(a)
     if a.overlay:
         from tactile_iht.sim.overlay import load_overlay
         load_overlay(a.overlay)  # a missing or malformed overlay fails here
-    if a.checkpoint and not Path(a.checkpoint).is_file():
+    if getattr(a, "replay", ""):
+        pass   # no policy
+    elif a.checkpoint and not Path(a.checkpoint).is_file():
         raise FileNotFoundError(f"--checkpoint {a.checkpoint}: no such file")
-    if not a.checkpoint:
+    elif not a.checkpoint:
         from translation_policy.ramp import default_checkpoint_path
         if not default_checkpoint_path().is_file():
             raise FileNotFoundError(f"the packaged policy {default_checkpoint_path()} is not there yet; "
@@ -391,11 +484,12 @@ def wait_for_listeners(sup: Supervisor, monitor, a: argparse.Namespace, timeout_
     def in_log(name: str, text: str):
         return lambda: text in (sup.log_path(name).read_text(errors="replace") if sup.log_path(name).exists() else "")
 
+    action = () if getattr(a, "replay", "") else (C.TOPIC_POLICY_ACTION,)   # a replay has no policy
     needs = {f"the supervisor's {t}": (lambda t=t: monitor.publisher_count(t) > 0)
-             for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION)}
+             for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD) + action}
     if a.record:
         held = () if getattr(a, "wire", False) else (C.TOPIC_JOINT_TARGET,)   # sim_node's; the replay needs its t = 0
-        for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_STATES, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION) + held:
+        for t in (C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_STATES, C.TOPIC_JOINT_CMD) + action + held:
             needs[f"recorder_node's {t}"] = in_log("recorder_node", f"recording {t} [")
     if a.viewer:
         needs["viewer_node's set-up"] = in_log("viewer_node", "viewing the graph")
@@ -404,6 +498,13 @@ def wait_for_listeners(sup: Supervisor, monitor, a: argparse.Namespace, timeout_
         sup.check()
         waiting = [what for what, ok in needs.items() if not ok()]
         if not waiting:
+            # What the listeners show is their readers' side of each match; a publisher may learn
+            # of a reader a moment later and send its first messages to nobody (a fresh-clone CI
+            # run: the bag's first /policy/action 0.75 s, the supervisor's 0.60 s, --fast).
+            t_settle = time.monotonic() + DISCOVERY_SETTLE_S
+            while time.monotonic() < t_settle:
+                sup.check()
+                time.sleep(0.05)
             return
         if time.monotonic() > t_end:
             raise GraphCrashed(f"the listeners did not hear sim_node and policy_node within {timeout_s:g} s "
@@ -435,9 +536,121 @@ def start_simulation(sup: Supervisor, monitor, timeout_s: float, world: str = "s
         monitor.node.destroy_client(client)
 
 
+def supervise(sup: Supervisor, monitor, a: argparse.Namespace, out: Path, body, errors: list[str], echo=print
+              ) -> tuple[int, str, dict[str, int], bool]:
+    """Run body() (it starts the graph and returns why it ended) and stop the graph whatever happens;
+    then name every process that did not exit 0 (in `errors`) and reindex the bag of a recorder
+    that had to be killed. Returns (exit code, reason, exit codes, interrupted)."""
+    code, reason, interrupted = 0, "", False
+    try:
+        reason = body()
+    except GraphCrashed as e:
+        echo(f"[sim_graph] ERROR: {e}\n[sim_graph] stopping the graph")
+        errors.append(str(e))
+        code = 1
+    except KeyboardInterrupt:
+        echo("[sim_graph] interrupted: stopping the graph")
+        interrupted = True
+        code = 130
+    finally:
+        codes = sup.stop(a.stop_timeout)
+        monitor.stop()
+    echo(f"[sim_graph] {reason or 'stopped'}; exit codes: " + ", ".join(f"{n}={c}" for n, c in codes.items()))
+    hung = teardown_hang(codes, sup.log_path("recorder_node")) if a.record else None
+    if hung:
+        sup.warnings.append(hung)
+        echo(f"[sim_graph] WARNING: {hung}")
+    unclean = {n: c for n, c in codes.items() if c not in (0, None) and not (hung and n == "recorder_node")}
+    if unclean and code == 0:
+        echo(f"[sim_graph] ERROR: not every process stopped cleanly: {unclean}")
+        code = 1
+    for n, c in unclean.items():
+        if any(e.startswith(f"{n} exited with code") for e in errors):
+            continue   # named when it stopped the graph
+        line = f"{n} exited with code {c}: {last_error_line(sup.log_path(n))}"
+        errors.append(line)
+        echo(f"[sim_graph] ERROR: {line}")
+    if a.record and (codes.get("recorder_node") or 0) < 0 and not hung:
+        errors += recover_killed_bag(out / "bag", echo)
+    return code, reason, codes, interrupted
+
+
+def isolate_domain(echo=print) -> tuple[int, object]:
+    """The graph's own ROS_DOMAIN_ID (graph.claim_domain), set in this process's environment before
+    its first DDS participant (its listener) and so in every node's. The handle holds the claim."""
+    domain = claim_domain()
+    os.environ["ROS_DOMAIN_ID"] = str(domain[0])
+    echo(f"[sim_graph] ROS_DOMAIN_ID {domain[0]}: " + ("from the environment" if domain[1] is None else
+         "this graph's own on this machine (set ROS_DOMAIN_ID to choose; ros2 tools need it to see the graph)"))
+    return domain
+
+
+def run_replay(a: argparse.Namespace, echo=print) -> int:
+    """--replay: the graph with replay_node in the policy's place, until sim_node's poses reach the
+    recording's last joint-state stamp; with --record the bag is checked. summary.json says what ran."""
+    from .graph_monitor import GraphMonitor
+    from tactile_iht import constants as C
+    from tactile_iht.io import read_bag
+    check_options(a)
+    src = read_bag(a.replay, topics=[C.TOPIC_JOINT_STATES])
+    t_end = float(src.joints(C.TOPIC_JOINT_STATES).stamp_ns[-1]) * 1e-9
+    out = Path(a.out) if a.out else new_run_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    procs = make_graph(a, out)
+    os.environ.update(dds_env(a.loopback_dds))
+    domain = isolate_domain(echo)
+    monitor = GraphMonitor("sim_graph_supervisor", keep_joints=False, depth=5000, nice=SUPERVISOR_NICE,
+                           topics=(C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD)).start()
+    sup = Supervisor(procs, out / "logs", echo=echo, loopback_dds=a.loopback_dds)
+    errors: list[str] = []
+
+    def replay() -> str:
+        sup.start()
+        wait_for_listeners(sup, monitor, a, a.startup_timeout)
+        start_simulation(sup, monitor, a.startup_timeout)
+        echo(f"[sim_graph] replaying {a.replay} ({a.object}, tilt {a.tilt:g} deg, seed {a.seed}, {a.mode}"
+             f"{', overlay ' + a.overlay if a.overlay else ''}) up to sim time {t_end:.3f} s")
+        last, t_last = -1.0, time.monotonic()
+        while True:
+            time.sleep(0.05)
+            sup.check()
+            now_s = monitor.last_stamp(C.TOPIC_OBJECT_POSE) if monitor.count(C.TOPIC_OBJECT_POSE) else -1.0
+            if now_s >= t_end:
+                # The recorder hears the same streams on its own subscriptions, behind this
+                # listener (a CI run stopped here lost the bag's last 5 joint states and 4 poses):
+                # the graph runs on past the end (lockstep: the world soon waits for commands the
+                # recording does not have) while it catches up.
+                t_drain = time.monotonic() + REPLAY_DRAIN_S
+                while time.monotonic() < t_drain:
+                    time.sleep(0.05)
+                    sup.check()
+                return f"replay reached the recording's end ({t_end:.3f} s)"
+            if now_s > last:
+                last, t_last = now_s, time.monotonic()
+            elif time.monotonic() - t_last > a.startup_timeout:
+                raise GraphCrashed(f"the replay stalled at sim time {last:.3f} s for {a.startup_timeout:g} s")
+
+    code, reason, codes, _ = supervise(sup, monitor, a, out, replay, errors, echo)
+    if a.record and code != 130:
+        bag_errors = check_bag(out / "bag", out / "logs" / "recorder_node.log") if (out / "bag").exists() else ["no bag written"]
+        for e in bag_errors:
+            echo(f"[sim_graph] ERROR: bag {out / 'bag'}: {e}")
+        errors += bag_errors
+    if errors and code == 0:
+        code = 1
+    write_json(out / "summary.json", {"replay": str(a.replay), "ros_domain_id": domain[0], "overlay": a.overlay or None, "object": a.object,
+                                      "tilt_deg": a.tilt, "seed": a.seed, "mode": a.mode, "t_end_s": t_end,
+                                      "reason": reason, "exit_codes": codes, "errors": errors, "warnings": sup.warnings,
+                                      "out": str(out)})
+    echo(f"[sim_graph] wrote {out / 'summary.json'}" + (f"; bag {out / 'bag'}" if a.record else ""))
+    return code
+
+
 def run(a: argparse.Namespace, echo=print) -> int:
     from .graph_monitor import GraphMonitor
     from tactile_iht import constants as C
+    if getattr(a, "replay", ""):
+        return run_replay(a, echo)
     check_options(a)
     if a.out:
         out = Path(a.out)
@@ -446,13 +659,14 @@ def run(a: argparse.Namespace, echo=print) -> int:
         out = new_run_dir()
     procs = make_graph(a, out)
     os.environ.update(dds_env(a.loopback_dds))   # this process's own listener too, before its first DDS participant
-    monitor = GraphMonitor("sim_graph_supervisor", keep_joints=False, depth=5000,
+    domain = isolate_domain(echo)
+    monitor = GraphMonitor("sim_graph_supervisor", keep_joints=False, depth=5000, nice=SUPERVISOR_NICE,
                            topics=(C.TOPIC_OBJECT_POSE, C.TOPIC_JOINT_CMD, C.TOPIC_POLICY_ACTION)).start()
     sup = Supervisor(procs, out / "logs", echo=echo, loopback_dds=a.loopback_dds)
-    code, reason, t_start = 0, "", None
     errors: list[str] = []
-    interrupted = False
-    try:
+
+    def episode() -> str:
+        t_start = None
         t_up = time.monotonic()
         sup.start()
         wait_for_listeners(sup, monitor, a, a.startup_timeout)
@@ -472,42 +686,18 @@ def run(a: argparse.Namespace, echo=print) -> int:
                 echo(f"[sim_graph] policy acting from sim time {t_start:.2f} s (its first {C.TOPIC_POLICY_ACTION})")
             if a.duration is not None:
                 if now - t_wall0 >= a.duration:
-                    reason = f"duration {a.duration:g} s reached"
-                    break
+                    return f"duration {a.duration:g} s reached"
             elif t_start is not None and monitor.last_stamp(C.TOPIC_OBJECT_POSE) >= t_start + a.episode_s:
                 # (pose stamps, not /clock: the displacement is measured on the poses received)
-                reason = f"episode of {a.episode_s:g} s of policy time done"
-                break
+                return f"episode of {a.episode_s:g} s of policy time done"
             if t_start is None and now - t_policy0 > a.startup_timeout:
                 raise GraphCrashed(f"the policy did not start acting within {a.startup_timeout:g} s of the simulation's start; "
                                    f"policy_node's last line: {last_error_line(sup.log_path('policy_node'))}")
-    except GraphCrashed as e:
-        echo(f"[sim_graph] ERROR: {e}\n[sim_graph] stopping the graph")
-        errors.append(str(e))
-        code = 1
-    except KeyboardInterrupt:
-        echo("[sim_graph] interrupted: stopping the graph")
-        interrupted = True
-        code = 130
-    finally:
-        codes = sup.stop(a.stop_timeout)
-        monitor.stop()
-    unclean = {n: c for n, c in codes.items() if c not in (0, None)}
-    echo(f"[sim_graph] {reason or 'stopped'}; exit codes: " + ", ".join(f"{n}={c}" for n, c in codes.items()))
-    if unclean and code == 0:
-        echo(f"[sim_graph] ERROR: not every process stopped cleanly: {unclean}")
-        code = 1
-    for n, c in unclean.items():
-        if any(e.startswith(f"{n} exited with code") for e in errors):
-            continue   # named when it stopped the graph
-        line = f"{n} exited with code {c}: {last_error_line(sup.log_path(n))}"
-        errors.append(line)
-        echo(f"[sim_graph] ERROR: {line}")
-    if a.record and (codes.get("recorder_node") or 0) < 0:
-        errors += recover_killed_bag(out / "bag", echo)
+
+    code, reason, codes, interrupted = supervise(sup, monitor, a, out, episode, errors, echo)
     t_start = monitor.first_stamp(C.TOPIC_POLICY_ACTION) if monitor.count(C.TOPIC_POLICY_ACTION) else None
     t_end = t_start + a.episode_s if t_start is not None and a.duration is None and reason else None
-    summary: dict = {"policy_first_action_s": t_start, "episode_end_s": t_end}
+    summary: dict = {"policy_first_action_s": t_start, "episode_end_s": t_end, "ros_domain_id": domain[0]}
     if t_start is not None:
         heard = monitor.first_stamp(C.TOPIC_JOINT_CMD)
         if not heard < t_start:
@@ -525,7 +715,8 @@ def run(a: argparse.Namespace, echo=print) -> int:
         elif summary.get("pose_error"):
             errors.append(summary["pose_error"])
             echo(f"[sim_graph] ERROR: {summary['pose_error']}")
-    summary.update(exit_codes=codes, reason=reason, object=a.object, tilt_deg=a.tilt, mode="wire" if a.wire else a.mode, out=str(out))
+    world_stalled = None
+    summary.update(exit_codes=codes, warnings=sup.warnings, reason=reason, object=a.object, tilt_deg=a.tilt, mode="wire" if a.wire else a.mode, out=str(out))
     pm = summary.get("policy_metrics")
     if pm:
         echo(f"[sim_graph] object displacement along the translation axis (world +y): "
@@ -544,7 +735,7 @@ def run(a: argparse.Namespace, echo=print) -> int:
         summary.update(metrics=None, bag_errors=bag_errors, bag_first_action_s=None)
         errors += bag_errors
     elif a.record and not interrupted:
-        bag_metrics, bag_errors, bag_start = evaluate(out, a, echo, t_start, t_end)
+        bag_metrics, bag_errors, bag_start = evaluate(out, a, echo, t_start, t_end, heard=monitor.pose_array()[:, 0])
         summary.update(metrics=bag_metrics, bag_errors=bag_errors, bag_first_action_s=bag_start)
         errors += bag_errors
         if a.wire:   # what the drivers reported during the run: faults, stale inputs, recoveries
@@ -556,10 +747,23 @@ def run(a: argparse.Namespace, echo=print) -> int:
             # device (the world) stopped first reports the loss
             t_len = (t_end - t_start) if t_end is not None and t_start is not None else float("inf")
             faults = [e for e in events if e["level"] == "ERROR" and 0.0 <= e["t_s"] <= t_len]
-            if faults and not a.fault:   # injected faults are the point of such a run; others are not
+            pauses = wire_graph.world_pauses(out / "bag", t_start)
+            summary["world_pauses"] = [{"t_s": t, "ms": ms} for t, ms in pauses]
+            stalls = [(f, ms) for f in faults if (ms := wire_graph.world_stall_behind(f, pauses)) is not None]
+            if stalls:
+                f, ms = stalls[0]
+                world_stalled = (f"the world paused the hand's position reports for {ms:.0f} ms near {f['t_s']:+.2f} s "
+                                 f"of the episode, and {f['status']} faulted as its watchdog must ({f['message']}): "
+                                 f"the simulator did not keep real time (this machine overloaded, or a can:freeze fault), "
+                                 f"so this run measures the machine, not the graph (exit code {EXIT_WORLD_STALLED})")
+                errors.append(world_stalled)
+                echo(f"[sim_graph] ERROR: {world_stalled}")
+            elif faults and not a.fault:   # injected faults are the point of such a run; others are not
                 errors.append(f"{faults[0]['status']} reported ERROR at {faults[0]['t_s']:+.2f} s of the episode: "
                               f"{faults[0]['message']}")
                 echo(f"[sim_graph] ERROR: {errors[-1]}")
+    if world_stalled and code == 0:
+        code = EXIT_WORLD_STALLED
     if errors and code == 0:
         code = 1
     summary["errors"] = errors
@@ -581,6 +785,19 @@ def result_line(m: dict, policy_time_s: float | None = None) -> str:
     return f"{moved}, held to the end" + (f" ({span:.1f} s of policy time)" if span is not None and math.isfinite(span) else "")
 
 
+def pose_gap(stamps: np.ndarray, t_start: float, t_end: float | None) -> str | None:
+    """Where pose stamps (sorted, inside the episode) leave the episode [t_start, t_end] (t_end
+    None = to the last pose) uncovered for more than MAX_POSE_GAP_S: at its start, inside it or at
+    its end; None when they cover it."""
+    edges = np.concatenate([[t_start], stamps, [] if t_end is None else [t_end]])
+    gaps = np.diff(edges)
+    if not len(gaps) or gaps.max() <= MAX_POSE_GAP_S:
+        return None
+    k = int(np.argmax(gaps))
+    return (f"a gap of {gaps[k]:.3f} s from {edges[k]:.3f} to {edges[k + 1]:.3f} s inside the episode "
+            f"[{t_start:.3f}, {(stamps[-1] if t_end is None else t_end):.3f}] s")
+
+
 def summarize(poses: np.ndarray, t_start: float, t_end: float | None) -> dict:
     """Displacement and the paper's metrics over the poses stamped in [t_start, t_end] (t_end
     None = to the last pose). The poses must cover the window: none missing at its start, inside
@@ -596,14 +813,9 @@ def summarize(poses: np.ndarray, t_start: float, t_end: float | None) -> dict:
     if len(run) == 0:
         return {"displacement_m": None, "pose_error": f"the supervisor received no object pose from the policy's first "
                                                       f"action at {t_start:.3f} s on"}
-    edges = np.concatenate([[t_start], run[:, 0], [] if t_end is None else [t_end]])
-    gaps = np.diff(edges)
-    if gaps.max() > MAX_POSE_GAP_S:
-        k = int(np.argmax(gaps))
-        return {"displacement_m": None,
-                "pose_error": f"the supervisor's object poses have a gap of {gaps[k]:.3f} s from {edges[k]:.3f} to "
-                              f"{edges[k + 1]:.3f} s inside the episode [{t_start:.3f}, "
-                              f"{run[-1, 0] if t_end is None else t_end:.3f}] s: no metrics from them"}
+    gap = pose_gap(run[:, 0], t_start, t_end)
+    if gap:
+        return {"displacement_m": None, "pose_error": f"the supervisor's object poses have {gap}: no metrics from them"}
     dy = run[:, 2] - run[0, 2]  # world +y is the translation axis (constants: world frame)
     out = {"displacement_m": float(dy[-1]), "max_displacement_m": float(dy.max()),
            "policy_time_s": float(run[-1, 0] - t_start), "start_pos": run[0, 1:].tolist(), "end_pos": run[-1, 1:].tolist()}
@@ -619,6 +831,19 @@ def recorder_closing_count(log_path: Path) -> int | None:
     except OSError:
         return None
     return int(m[-1]) if m else None
+
+
+def teardown_hang(codes: dict[str, int], recorder_log: Path) -> str | None:
+    """The warning for a recorder that was killed after it had closed its bag (its closing line is
+    in its log): it hung in the middleware's teardown (rclpy's destroy_node, rcl's shutdown), and
+    nothing it recorded is lost; the bag is checked against that closing line like any other
+    (check_bag). None when the recorder exited by itself, or was killed before its bag was closed
+    (then its bag is reindexed: recover_killed_bag)."""
+    code = codes.get("recorder_node")
+    if code is None or code >= 0 or recorder_closing_count(recorder_log) is None:
+        return None
+    return (f"recorder_node hung in the middleware's teardown after it had closed its bag and was killed "
+            f"(exit code {code}); nothing recorded is lost; its Python and native stacks are at the end of {recorder_log}")
 
 
 def recover_killed_bag(bag: Path, echo=print) -> list[str]:
@@ -657,13 +882,24 @@ def check_bag(bag: Path, recorder_log: Path | None = None) -> list[str]:
     return errors
 
 
+def _lost_in_recording(bag_stamps: np.ndarray, heard: np.ndarray | None, t_start: float, t_end: float | None) -> bool:
+    """The bag's largest pose gap in the episode holds poses the supervisor heard: the world sent
+    them and the recording lost them (a gap both lack is the world's own pause, reported as such)."""
+    if heard is None or not len(heard):
+        return False
+    edges = np.concatenate([[t_start], bag_stamps, [] if t_end is None else [t_end]])
+    k = int(np.argmax(np.diff(edges)))
+    return bool(np.any((heard > edges[k] + 1e-9) & (heard < edges[k + 1] - 1e-9)))
+
+
 def evaluate(out: Path, a: argparse.Namespace, echo=print, t_start: float | None = None,
-             t_end: float | None = None) -> tuple[dict | None, list[str], float | None]:
+             t_end: float | None = None, heard: np.ndarray | None = None) -> tuple[dict | None, list[str], float | None]:
     """The bag's consistency check, its start, metrics and plots (tactile_iht.eval). Returns
     (metrics, errors, the bag's first /policy/action stamp). A bag that does not hold what the
     recorder counted is an error, never a note; so is a bag whose first /policy/action is not the
     supervisor's t_start, or that did not hear the policy before it (then it may lack the start).
-    The metrics are over [t_start, t_end] (the episode) when t_start is given."""
+    The metrics are over [t_start, t_end] (the episode) when t_start is given; heard: the stamps
+    of the poses the supervisor received (a bag that lacks poses it heard lost them)."""
     from tactile_iht import constants as C
     bag = out / "bag"
     if not bag.exists():
@@ -695,6 +931,15 @@ def evaluate(out: Path, a: argparse.Namespace, echo=print, t_start: float | None
     if start_error:
         errors.append(start_error)
         echo(f"[sim_graph] ERROR: {start_error}")
+    elif t_start is not None:   # a hole in the bag's poses: its metrics would cover part of the episode
+        poses = ev.bag.series.get(C.TOPIC_OBJECT_POSE)
+        st = np.sort(poses.stamp) if poses is not None else np.zeros(0)
+        st = st[(st >= t_start - 1e-9) & (st <= (np.inf if t_end is None else t_end + 1e-9))]
+        gap = pose_gap(st, t_start, t_end)
+        if gap and _lost_in_recording(st, heard, t_start, t_end):
+            errors.append(f"bag {bag}: its object poses have {gap}: samples lost on their way to the recorder; "
+                          "its metrics cover part of the episode only")
+            echo(f"[sim_graph] ERROR: {errors[-1]}")
     m = ev.rollout.metrics
     window = ("from the policy's first action" if t_start is not None else "from the recorder's start, ramp included")
     echo(f"[sim_graph] bag {bag} metrics {window} (paper): success {m.success}, max distance {m.max_distance_m * 100:.2f} cm, "

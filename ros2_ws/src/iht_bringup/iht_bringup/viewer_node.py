@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from tactile_iht import constants as C
 from iht_ros.rosutil import (JointOrderError, cloud_fields, declare_config, joint_vector,
-                                 run_node, seconds_from_stamp)
+                                 run_node, seconds_from_stamp, set_process_scheduling)
 
 
 @dataclass
@@ -50,6 +50,10 @@ class ViewerConfig:
     """3D hand pose updates per second (forward kinematics of the scene model)."""
     scene_object: str = "cylinder_train"
     """Object whose geometry is drawn (tactile_iht.sim.objects name, or none)."""
+    nice: int = 10
+    """Niceness the node adds to its own process at start (0-19). The viewer is an observer (best
+    effort, it may skip a message); at 10 it yields the CPU to the control path (drivers,
+    binarizer, policy) on a loaded machine instead of sharing it equally (docs/sim_graph.md)."""
 
     def __post_init__(self) -> None:
         if not (self.rrd_path or self.connect_url or self.serve):
@@ -59,6 +63,8 @@ class ViewerConfig:
                              f"got {self.tactile_topic!r}")
         if not 0.0 < self.hand_hz <= 1000.0:
             raise ValueError(f"hand_hz must be in (0, 1000], got {self.hand_hz}")
+        if not 0 <= self.nice <= 19:
+            raise ValueError(f"nice must be in [0, 19], got {self.nice}")
         for name in ("grpc_port", "web_port"):
             if not 1 <= getattr(self, name) <= 65535:
                 raise ValueError(f"{name} must be a TCP port 1..65535, got {getattr(self, name)}")
@@ -71,6 +77,8 @@ class ViewerNode(Node):
     def __init__(self) -> None:
         super().__init__("viewer_node")
         self.cfg = declare_config(self, ViewerConfig)
+        if self.cfg.nice and (err := set_process_scheduling(nice=self.cfg.nice)):
+            self.get_logger().warning(err)
         self.server = None
         self.viz = None
         self._last_hand = -1e18

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -102,6 +103,36 @@ def device_events(bag_path: Path, t_start: float | None) -> list[dict]:
                             "t_s": round(float(stamp) - t0, 3), "message": st.message})
             last[st.name] = st.level
     return out
+
+
+def world_pauses(bag_path: Path, t_start: float | None) -> list[tuple[float, float]]:
+    """(t_s from the episode start, ms) of every wire_world_node diagnostics message that reports
+    the hand's position reports paused (the world not keeping real time; hw.wire_world)."""
+    from tactile_iht import constants as C
+    from tactile_iht.hw.wire_world import KEY_REPORT_PAUSE, WORLD_STATUS
+    from tactile_iht.io import read_bag
+    d = read_bag(bag_path, topics=[C.TOPIC_DIAGNOSTICS]).diagnostics()
+    t0 = t_start if t_start is not None else (float(d.stamp[0]) if len(d) else 0.0)
+    out = []
+    for stamp, row in zip(d.stamp, d.statuses):
+        for st in row:
+            if st.name == WORLD_STATUS and float(st.values.get(KEY_REPORT_PAUSE, 0) or 0) > 0:
+                out.append((round(float(stamp) - t0, 3), float(st.values[KEY_REPORT_PAUSE])))
+    return out
+
+
+FEEDBACK_SILENCE = re.compile(r"no full position set for ([\d.]+) ms")
+
+
+def world_stall_behind(fault: dict, pauses: list[tuple[float, float]], window_s: float = 1.5) -> float | None:
+    """The world's position-report pause (ms) that explains a driver's feedback fault, else None:
+    reported within window_s of the fault's report (both come at 1 Hz) and at least half the
+    silence the driver saw. Then the simulated hand went silent, not the driver or the wire."""
+    m = FEEDBACK_SILENCE.search(fault["message"])
+    if m is None:
+        return None
+    near = [ms for t, ms in pauses if abs(t - fault["t_s"]) <= window_s]
+    return max(near) if near and max(near) >= 0.5 * float(m.group(1)) else None
 
 
 def in_netns() -> bool:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import faulthandler
+import gc
+import os
 import signal
 import typing
 from typing import Any, Callable, Sequence, TypeVar
@@ -296,6 +298,26 @@ def cloud_fields(msg: PointCloud2, names: Sequence[str]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
+def set_process_scheduling(realtime_priority: int = 0, nice: int = 0) -> str:
+    """SCHED_FIFO at ``realtime_priority`` (> 0), or ``nice`` added to the niceness, for every thread
+    of this process: Linux schedules threads, and DDS's receive threads exist before any node does
+    (threads started later inherit the caller's). Returns "" or why not (no CAP_SYS_NICE / rtprio
+    limit): the node warns and runs with normal scheduling."""
+    try:
+        for tid in map(int, os.listdir("/proc/self/task")):
+            try:
+                if realtime_priority > 0:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(realtime_priority)))
+                elif nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, max(-20, min(19, os.getpriority(os.PRIO_PROCESS, tid) + int(nice))))
+            except ProcessLookupError:    # a thread that just ended
+                pass
+    except OSError as e:
+        what = f"realtime_priority={realtime_priority}" if realtime_priority > 0 else f"nice={nice}"
+        return f"{what} not applied ({e}); running with normal scheduling"
+    return ""
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, deferred_stop: bool = False) -> int:
     """Standard node main: init, build, spin, and always destroy and shut down. Returns an exit code.
     SIGUSR1 prints every thread's Python stack to stderr (the node's log): the supervisor sends it
@@ -313,12 +335,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, defe
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     if deferred_stop:
         return _run_node_deferred(factory, args)
+    from rclpy.executors import SingleThreadedExecutor
     rclpy.init(args=args)
     node = None
+    executor = None     # not rclpy.spin's global executor: that one outlives the node and holds it
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as e:  # configuration errors: one clear line, non-zero exit
@@ -334,10 +360,32 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, defe
             closer = getattr(node, "close", None)
             if callable(closer):
                 closer()
+            if executor is not None:
+                executor.remove_node(node)
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if rclpy.ok():
             rclpy.shutdown()
+        node = executor = None
+        _release_rmw()
     return code
+
+
+def _release_rmw() -> None:
+    """Finalise the rmw context (the DDS participant and its threads) now, before the process exits.
+    rclpy finalises it when the last Python object that holds it is freed; a node is always in a
+    reference cycle (its callbacks are its bound methods), so that happens in a garbage collection,
+    and never for objects that ``gc.freeze()`` moved out of the collector's view (allegro_node and
+    wire_world_node freeze after start-up so that a full collection cannot stall their real-time
+    threads). The participant then outlived the interpreter and Fast DDS deleted it from a static
+    destructor during ``exit()`` while rmw's graph listener thread still waited on its readers: a
+    SIGSEGV (or a malloc abort) at the stop in some runs (core dump: ``node_listener ->
+    __rmw_wait -> DataReaderHistory::get_first_untaken_info`` against ``~DomainParticipantFactory``
+    in ``__run_exit_handlers``). Unfreezing and collecting here frees the node, so rcl finalises the
+    context in this call, on this thread, with every rmw thread joined."""
+    gc.unfreeze()
+    gc.collect()
 
 
 def _run_node_deferred(factory: Callable[[], Node], args: list[str] | None) -> int:
@@ -382,4 +430,6 @@ def _run_node_deferred(factory: Callable[[], Node], args: list[str] | None) -> i
             executor.shutdown(timeout_sec=1.0)
         if rclpy.ok():
             rclpy.shutdown()
+        node = executor = None
+        _release_rmw()
     return code

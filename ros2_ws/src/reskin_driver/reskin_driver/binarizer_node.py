@@ -15,8 +15,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from tactile_iht import constants as C
-from tactile_iht.hw.allegro_hand import apply_realtime
-from iht_ros.rosutil import SENSOR_QOS, cloud_fields, declare_config, run_node, tactile_cloud
+from iht_ros.rosutil import SENSOR_QOS, cloud_fields, declare_config, run_node, set_process_scheduling, tactile_cloud
 from tactile_iht.tactile.binarizer import Binarizer, BinarizerConfig
 
 
@@ -31,9 +30,14 @@ class BinarizerNodeConfig:
     diagnostics_period_s: float = 1.0
     """Diagnostics publication period, s."""
     realtime_priority: int = 0
-    """SCHED_FIFO priority (1-99) of the node; 0 = normal scheduling."""
+    """SCHED_FIFO priority (1-99) of every thread of the node; 0 = normal scheduling."""
+    nice: int = 0
+    """Added to the niceness of every thread of the node, DDS's included, when realtime_priority is 0.
+    Negative values need CAP_SYS_NICE (else one warning); docs/sim_graph.md "Stale inputs"."""
 
     def __post_init__(self) -> None:
+        if not -20 <= self.nice <= 19:
+            raise ValueError(f"nice must be in [-20, 19], got {self.nice}")
         for name, hi in (("reset_gap_s", 60.0), ("diagnostics_period_s", 60.0)):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 < v <= hi):
@@ -47,7 +51,7 @@ class BinarizerNode(Node):
         super().__init__("binarizer_node")
         self.cfg = declare_config(self, BinarizerNodeConfig)
         self.bin = Binarizer(self.cfg.binarizer)
-        rt_error = apply_realtime(self.cfg.realtime_priority, -1)
+        rt_error = set_process_scheduling(self.cfg.realtime_priority, self.cfg.nice)   # every thread, DDS's included
         if rt_error:
             self.get_logger().warning(rt_error)
         self.pub = self.create_publisher(PointCloud2, C.TOPIC_RESKIN_TACTILE, SENSOR_QOS)

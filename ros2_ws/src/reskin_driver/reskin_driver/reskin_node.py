@@ -16,16 +16,16 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
-from tactile_iht.hw.allegro_hand import apply_realtime
 from tactile_iht.hw.reskin_device import ReskinConfig, ReskinDevice, ReskinReading, status_summary
-from iht_ros.rosutil import SENSOR_QOS, declare_config, raw_cloud, run_node, stamp_from_seconds
+from iht_ros.rosutil import SENSOR_QOS, declare_config, raw_cloud, run_node, set_process_scheduling, stamp_from_seconds
 
 
 class ReskinNode(Node):
     def __init__(self) -> None:
         super().__init__("reskin_node")
         self.cfg = declare_config(self, ReskinConfig)
-        rt_error = apply_realtime(self.cfg.realtime_priority, -1)     # before the reader thread starts
+        # every thread, DDS's included, before the reader thread starts (it inherits it)
+        rt_error = set_process_scheduling(self.cfg.realtime_priority, self.cfg.nice)
         if rt_error:
             self.get_logger().warning(rt_error)
         if self.cfg.num_chips > C.NUM_TAXELS:

@@ -11,6 +11,12 @@ grasp target at its t = 0) and each command at the physics step it took effect (
 command arrives 1-4 steps after the boundary it is stamped with, and in lockstep the first,
 off-boundary ramp command waits for the next boundary). The mismatch tool replays these.
 
+Parameter `command_timing` ("arrival" default | "stamp"): "stamp" is the graph replay's
+(`sim_graph --replay`, docs/mismatch.md): commands are queued (reliable, depth 100) and each acts
+from the first physics step that starts at or after its stamp; with lockstep the world waits at
+every control boundary for a command stamped at or after the next one (the replay sends the held
+target at every boundary), so every command stamped before it has arrived.
+
 Parameter `overlay` (path, "" = none): a mismatch overlay YAML (docs/mismatch.md) applied to the
 world's model, published joint states and raw field (WorldConfig.overlay).
 
@@ -46,6 +52,7 @@ from tactile_iht.transforms import wxyz_to_xyzw
 # Raw mode only: the skin model's clean thresholded signs for the same samples (same stamps), so
 # the binarizer's output on /reskin/tactile can be compared with what the model says.
 TOPIC_MODEL_SIGNS = "/sim/reskin/model_tactile"
+STAMP_TOL_S = 1e-6            # command_timing "stamp": a stamp this close to a step's start is that step
 LOCKSTEP_FIRST_WAIT_S = 60.0  # lockstep: wall seconds to wait for the very first command
 
 
@@ -71,6 +78,9 @@ class SimNodeConfig(WorldConfig):
     encoder_ticks: bool = True
     """Publish joint positions in whole encoder ticks (C.RAD_PER_TICK, 8.9e-5 rad), as the Allegro's CAN
     position reports carry them (hw.allegro_can); False: the simulator's exact angles."""
+    command_timing: str = "arrival"
+    """"arrival": a command acts from the step after it arrives (the robot's driver). "stamp": from
+    the first step starting at or after its stamp (a replay of recorded targets; queued, in order)."""
     mocap_noise: bool = True
     """Add motion-capture white noise to /object/pose (sim.sensor_effects.MocapNoise: 0.1 mm and 2 mrad per
     axis; seeded by `seed`), as the robot's mocap sends it; False: the simulator's exact pose."""
@@ -81,6 +91,8 @@ class SimNodeConfig(WorldConfig):
             raise ValueError(f"real_time_factor must be in [0, 100] (0 = as fast as possible), got {self.real_time_factor}")
         if not (0.0 < float(self.lockstep_timeout_s) <= 60.0):
             raise ValueError(f"lockstep_timeout_s must be in (0, 60] s, got {self.lockstep_timeout_s}")
+        if self.command_timing not in ("arrival", "stamp"):
+            raise ValueError(f"command_timing must be 'arrival' or 'stamp', got {self.command_timing!r}")
         if not (0.0 <= float(self.start_paused_s) <= 60.0):
             raise ValueError(f"start_paused_s must be in [0, 60] s, got {self.start_paused_s}")
 
@@ -104,7 +116,9 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, C.TOPIC_CLOCK, DEFAULT_QOS)
         self.pub_target = self.create_publisher(JointState, C.TOPIC_JOINT_TARGET, TARGET_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
-        self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, COMMAND_QOS)
+        self._timed = self.cfg.command_timing == "stamp"
+        self._queue: deque[tuple[float, np.ndarray]] = deque()   # command_timing "stamp": (stamp s, q), in order
+        self.create_subscription(JointState, C.TOPIC_JOINT_CMD, self._on_cmd, TARGET_QOS if self._timed else COMMAND_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._start_req = threading.Event()
         self.create_service(Trigger, "~/start", self._on_start)
@@ -145,7 +159,10 @@ class SimNode(Node):
             self.get_logger().warning(f"ignoring joint command: {e}", throttle_duration_sec=2.0)
             return
         with self._lock:
-            self._cmd = q
+            if self._timed:
+                self._queue.append((seconds_from_stamp(msg.header.stamp), q))
+            else:
+                self._cmd = q
             self._counts["cmds"] += 1
             self._cmd_stamp = max(self._cmd_stamp, seconds_from_stamp(msg.header.stamp))
         self._cmd_event.set()
@@ -218,6 +235,10 @@ class SimNode(Node):
                                            (self.cfg.start_on_request and not self._start_req.is_set())):
             self.pub_clock.publish(Clock(clock=stamp_from_seconds(0.0)))
             time.sleep(0.05)
+        if self.cfg.lockstep and self._timed:
+            # "stamp" (a replay: every command is known beforehand): the commands before the first
+            # control boundary are here before the first step, as at every later boundary
+            self._wait_for_command(self._clock_base + self.world.time)
         deadline = time.monotonic()
         last_diag = deadline
         last_counts = dict(self._counts)
@@ -227,10 +248,14 @@ class SimNode(Node):
                 self.world.reset()
                 with self._lock:
                     self._cmd = None
+                    self._queue.clear()
                 self._reset_req.clear()
                 self._reset_done.set()
             with self._lock:
                 cmd, self._cmd = self._cmd, None
+                # command_timing "stamp": the newest queued command stamped at or before this step's start
+                while self._queue and self._queue[0][0] <= self._clock_base + self.world.time + STAMP_TOL_S:
+                    cmd = self._queue.popleft()[1]
             if cmd is not None:
                 self.world.set_target(cmd)  # joint_vector already rejected non-finite values
             if cmd is not None or self.world.n_step % C.SUBSTEPS == 0:
@@ -268,7 +293,8 @@ class SimNode(Node):
         next_resend = time.monotonic() + 0.2
         while not self._stop.is_set():
             with self._lock:
-                if self._cmd_stamp >= t_boundary - 1e-6:
+                # "stamp": every command stamped before the next boundary is here once one stamped at it is
+                if self._cmd_stamp >= t_boundary + (1.0 / C.POLICY_HZ if self._timed else 0.0) - 1e-6:
                     return
             now = time.monotonic()
             if now >= give_up:

@@ -27,7 +27,7 @@ from std_srvs.srv import Trigger
 
 from tactile_iht import constants as C
 from iht_ros.rosutil import DEFAULT_QOS, SENSOR_QOS, declare_config, stamp_from_seconds, tactile_cloud
-from tactile_iht.hw.wire_world import WireWorld, parse_faults
+from tactile_iht.hw.wire_world import KEY_REPORT_PAUSE, WORLD_STATUS, WireWorld, parse_faults
 from tactile_iht.sim.sensor_effects import MocapNoise
 from tactile_iht.sim.world import WorldConfig
 from tactile_iht.transforms import wxyz_to_xyzw
@@ -116,6 +116,7 @@ class WireWorldNode(Node):
         self.pub_model = self.create_publisher(PointCloud2, TOPIC_MODEL_SIGNS, SENSOR_QOS) if c.publish_model_signs else None
         self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
         self._counts = {"pose": 0, "tactile": 0}
+        self._late_seen = 0
         from collections import deque
         self._outq: deque = deque()
         self._out_ev = threading.Event()
@@ -193,16 +194,26 @@ class WireWorldNode(Node):
         w, e = self.wire, self.wire.emu
         steps = np.asarray(w.plant.step_s[-300:]) * 1e3
         rtf = w.realtime_factor()
-        st = DiagnosticStatus(name="wire_world_node: world", hardware_id=f"mujoco:{self.cfg.object}")
+        st = DiagnosticStatus(name=WORLD_STATUS, hardware_id=f"mujoco:{self.cfg.object}")
         st.level = DiagnosticStatus.OK
         st.message = ("held (hand powered off)" if not w.started else
                       "hand on, waiting for its first torque frame" if w.t_physics is None else "running")
+        # The world is the hand's stand-in: when it does not run on time (this machine overloaded),
+        # its position reports pause and the driver sees late, then dead feedback, as it would from
+        # a hand that went silent. Said here, so that the run's summary can tell the two apart.
+        late, self._late_seen = e.late_reports[self._late_seen:], len(e.late_reports)
+        pause_ms = 1e3 * max((g for _, g in late), default=0.0)
+        if late:
+            st.level = DiagnosticStatus.WARN
+            st.message = (f"did not keep real time: position reports paused up to {pause_ms:.0f} ms "
+                          f"({len(late)} reports later than {1e3 * e.late_report_s:.0f} ms since the last diagnostics)")
         values = {"realtime_factor": f"{rtf:.4f}" if rtf is not None else "nan",
                   "sim_time_s": f"{w.world.time:.3f}", "physics_steps": str(e.steps),
                   "step_ms_p50": f"{np.percentile(steps, 50):.3f}" if steps.size else "nan",
                   "step_ms_p99": f"{np.percentile(steps, 99):.3f}" if steps.size else "nan",
                   "system_on": str(e.system_on), "torque_frames": str(e.torque_frames),
-                  "reskin_frames": str(w.reskin.frames_written), "poses": str(self._counts["pose"])}
+                  "reskin_frames": str(w.reskin.frames_written), "poses": str(self._counts["pose"]),
+                  KEY_REPORT_PAUSE: f"{pause_ms:.1f}"}
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()

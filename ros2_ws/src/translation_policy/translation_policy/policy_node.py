@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from tactile_iht import constants as C
 from iht_ros.rosutil import (COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, JointOrderError,
                                  cloud_fields,
-                                 declare_config, joint_state_msg, joint_vector, seconds_from_stamp,
+                                 declare_config, joint_state_msg, joint_vector, seconds_from_stamp, set_process_scheduling,
                                  stamp_from_seconds)
 from tactile_iht.tactile.skin import MODALITY_HAS_TACTILE
 
@@ -66,8 +66,17 @@ class PolicyNodeConfig:
     lockstep: bool = False
     """Tick on the joint state stamped at each control boundary, not on the clock (sim_node
     lockstep, which waits at the boundary for this command): every tick sees its own step's samples."""
+    realtime_priority: int = 0
+    """SCHED_FIFO priority (1-99) of every thread of the node; 0 = normal scheduling."""
+    nice: int = 0
+    """Added to the niceness of every thread of the node, DDS's included, when realtime_priority is 0.
+    Negative values need CAP_SYS_NICE (else one warning); docs/sim_graph.md "Stale inputs"."""
 
     def __post_init__(self) -> None:
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError(f"realtime_priority must be 0..99 (0 = normal scheduling), got {self.realtime_priority}")
+        if not -20 <= self.nice <= 19:
+            raise ValueError(f"nice must be in [-20, 19], got {self.nice}")
         if not (1.0 <= float(self.rate_hz) <= 200.0):
             raise ValueError(f"rate_hz must be in [1, 200] Hz, got {self.rate_hz}")
         for name, hi in (("ramp_s", 30.0), ("settle_s", 30.0)):
@@ -111,6 +120,8 @@ class PolicyNode(Node):
         self.cfg = declare_config(self, PolicyNodeConfig)
         import torch
         torch.set_num_threads(1)  # one small MLP: extra threads only fight the sim for the cores
+        if rt_error := set_process_scheduling(self.cfg.realtime_priority, self.cfg.nice):
+            self.get_logger().warning(rt_error)
         self.pub_diag = self.create_publisher(DiagnosticArray, C.TOPIC_DIAGNOSTICS, DEFAULT_QOS)
         try:
             self.rt, self.ckpt_path = load_runtime(self.cfg)

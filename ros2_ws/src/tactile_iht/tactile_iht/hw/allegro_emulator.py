@@ -35,7 +35,10 @@ from . import allegro_can as P
 from .can_transport import CanTransport, PythonCanTransport
 from .faults import parse_fault
 
-FAULTS = ("stall", "unplug", "drop_finger", "error_frames", "foreign", "overtemp", "status", "garbage", "no_info")
+LATE_REPORT_S = 0.02
+"""A position report this long after the previous one (six periods) is the emulator's own lateness."""
+FAULTS = ("stall", "unplug", "drop_finger", "error_frames", "foreign", "overtemp", "status", "garbage", "no_info",
+          "freeze")
 
 
 class BareHand:
@@ -96,6 +99,7 @@ class AllegroEmulator:
         self._threads: list[threading.Thread] = []
         self._stall_until = 0.0
         self._unplug_until = 0.0
+        self._freeze_until = 0.0
         self._drop_finger: tuple[int, float] | None = None
         self._no_info = False
         self.t0 = 0.0
@@ -104,6 +108,11 @@ class AllegroEmulator:
         self.events: list[tuple[float, str, object]] = []
         self.torque_frames = 0
         self.position_send_gaps: list[float] = []     # s between periodic position reports
+        # (time.monotonic() of the report, gap s) for every report later than late_report_s after
+        # the one before: the emulator itself did not run on time (an injected CAN stall is not one:
+        # its reports are due and dropped on the wire)
+        self.late_reports: list[tuple[float, float]] = []
+        self.late_report_s = LATE_REPORT_S
         self._last_pos_send = 0.0
 
     # ---------------------------------------------------------------------------------------
@@ -153,6 +162,8 @@ class AllegroEmulator:
                 self.bus.send(P.Frame(0x7F0 + (k % 4), bytes(8)))
         elif kind == "no_info":
             self._no_info = True
+        elif kind == "freeze":      # the emulator itself stops running (physics and reports), as
+            self._freeze_until = now + arg   # on an overloaded machine: its own lateness, not the wire's
 
     # ---------------------------------------------------------------------------------------
     def _out(self, frame: P.Frame) -> None:
@@ -166,7 +177,10 @@ class AllegroEmulator:
     def _send_positions(self) -> None:
         now = time.monotonic()
         if self._last_pos_send:
-            self.position_send_gaps.append(now - self._last_pos_send)
+            gap = now - self._last_pos_send
+            self.position_send_gaps.append(gap)
+            if gap > self.late_report_s:
+                self.late_reports.append((now, gap))
         self._last_pos_send = now
         q = self.q()
         drop = self._drop_finger
@@ -245,6 +259,9 @@ class AllegroEmulator:
             while sched and not self.hold.is_set() and now - self.t0 >= sched[0][0]:
                 _, kind, arg = sched.pop(0)
                 self.inject(kind, arg)
+            if now < self._freeze_until:
+                time.sleep(self._freeze_until - now)
+                continue
             n = 0
             while t_sim <= now and n < 5:      # physics catches up with the wall clock ...
                 if not self.hold.is_set():

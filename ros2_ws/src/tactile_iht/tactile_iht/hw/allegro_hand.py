@@ -114,6 +114,10 @@ class AllegroConfig:
     """allegro_node: /diagnostics period, s; a warning that has ended is still reported for two."""
     gil_switch_interval_s: float = 0.0005
     """allegro_node: Python thread switch interval, so the PD thread gets the GIL back quickly."""
+    driver_process: bool = True
+    """allegro_node: the driver core (CAN, PD, watchdogs) in a process of its own
+    (tactile_iht.hw.allegro_core), so the node's executor never holds the GIL the PD thread needs;
+    false = threads of the node's process."""
 
     def __post_init__(self) -> None:
         from .can_transport import check_interface
@@ -174,6 +178,13 @@ def apply_realtime(priority: int, cpu: int) -> str:
     except (OSError, AttributeError) as e:
         return f"realtime_priority={priority}/cpu={cpu} not applied ({e}); running with normal scheduling"
     return ""
+
+
+def stop_frames(device_id: int, period_off: bool = True) -> list[P.Frame]:
+    """The safe stop on the wire: zero torque on every finger, System OFF, then (period_off)
+    periodic reports off. Every exit path sends it."""
+    dev = int(device_id)
+    return P.torque_frames(np.zeros(16), dev) + [P.system_off(dev)] + ([P.period(0, 0, 0, dev)] if period_off else [])
 
 
 class ConfigureError(RuntimeError):
@@ -339,8 +350,7 @@ class AllegroHand:
             self.bus = None
 
     def _safe_stop(self, period_off: bool) -> None:
-        for fr in P.torque_frames(np.zeros(16), self._dev) + [P.system_off(self._dev)] + \
-                ([P.period(0, 0, 0, self._dev)] if period_off else []):
+        for fr in stop_frames(self._dev, period_off):
             try:
                 self.bus.send(fr)
             except (TransmitError, AttributeError):

@@ -17,6 +17,10 @@ from typing import NamedTuple, Protocol
 
 from .allegro_can import Frame
 
+# How long a sent frame is remembered as ours on udp_multicast, where every bus receives its own
+# frames: far longer than any receive stall the driver survives (feedback_timeout_s is 0.1 s).
+OWN_ECHO_WINDOW_S = 2.0
+
 KNOWN_INTERFACES = ("socketcan", "virtual", "udp_multicast", "pcan", "slcan", "gs_usb", "kvaser", "serial")
 
 
@@ -58,7 +62,11 @@ class PythonCanTransport:
             raise OSError(f"cannot open CAN bus {interface}:{channel} (parameters can_interface/can_channel): {e}") from None
         self._can = can
         self._echo = interface == "udp_multicast"
-        self._sent: deque[tuple[int, bytes, bool]] = deque(maxlen=256)
+        # Frames sent and not yet seen back, oldest first, with their send time. Kept for
+        # OWN_ECHO_WINDOW_S, not by count: the driver sends ~1,200 frames/s, and a receive thread
+        # starved for 0.2 s (an overloaded 2-core machine) used to find its own echoes evicted
+        # from a 256-frame record and fault on them as "another transmitter".
+        self._sent: deque[tuple[float, tuple[int, bytes, bool]]] = deque()
         self._lock = threading.Lock()
 
     def send(self, frame: Frame) -> None:
@@ -66,7 +74,9 @@ class PythonCanTransport:
                                 is_remote_frame=frame.rtr, dlc=0 if frame.rtr else len(frame.data))
         if self._echo:
             with self._lock:
-                self._sent.append((frame.can_id, bytes(frame.data), frame.rtr))
+                now = time.monotonic()
+                self._forget_expired(now)
+                self._sent.append((now, (frame.can_id, bytes(frame.data), frame.rtr)))
         try:
             self.bus.send(msg, timeout=0.002)
         except (self._can.CanError, OSError) as e:
@@ -99,11 +109,16 @@ class PythonCanTransport:
     def _is_own(self, fr: Frame) -> bool:
         key = (fr.can_id, fr.data, fr.rtr)
         with self._lock:
-            try:
-                self._sent.remove(key)
-                return True
-            except ValueError:
-                return False
+            self._forget_expired(time.monotonic())
+            for i, (_, sent) in enumerate(self._sent):
+                if sent == key:
+                    del self._sent[i]
+                    return True
+            return False
+
+    def _forget_expired(self, now: float) -> None:
+        while self._sent and self._sent[0][0] < now - OWN_ECHO_WINDOW_S:   # sends whose echo never came
+            self._sent.popleft()
 
     def shutdown(self) -> None:
         try:

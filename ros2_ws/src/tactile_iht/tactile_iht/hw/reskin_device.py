@@ -86,9 +86,14 @@ class ReskinConfig:
     diagnostics_period_s: float = 1.0
     """Diagnostics publication period, s."""
     realtime_priority: int = 0
-    """reskin_node: SCHED_FIFO priority (1-99) of the whole node; 0 = normal scheduling."""
+    """reskin_node: SCHED_FIFO priority (1-99) of every thread of the node (DDS's included); 0 = normal scheduling."""
+    nice: int = 0
+    """Added to the niceness of every thread of reskin_node, DDS's included, when realtime_priority is 0.
+    Negative values need CAP_SYS_NICE (else one warning); docs/sim_graph.md "Stale inputs"."""
 
     def __post_init__(self) -> None:
+        if not -20 <= self.nice <= 19:
+            raise ValueError(f"nice must be in [-20, 19], got {self.nice}")
         if not self.port:
             raise ValueError("port must be a device path, got an empty string")
         if self.format not in FORMATS:

@@ -32,6 +32,11 @@ from .faults import parse_fault
 from .reskin_emulator import FAULTS as RESKIN_FAULTS, ReskinEmulator
 
 DEVICES = ("can", "reskin")
+WORLD_STATUS = "wire_world_node: world"
+"""wire_world_node's /diagnostics status name."""
+KEY_REPORT_PAUSE = "report_pause_ms_max"
+"""Its key: the longest pause of the hand's position reports since the last diagnostics, ms
+(0 when every report was on time): the world not keeping real time, not an injected fault."""
 
 
 def parse_faults(specs: list[str]) -> dict[str, list[tuple[float, str, float]]]:

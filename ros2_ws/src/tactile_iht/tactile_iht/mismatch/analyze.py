@@ -20,7 +20,8 @@ from .library import BY_NAME, CONFUSABLE, LIBRARY, Effect, available, bounds, ti
 from .model import Channel, State
 from .recording import Recording, excitation_report, validate
 from .replay import Replayer
-from .signatures import lag_xcorr, line_share, ljung_box_p, psd_peak, reversal_ratio
+from . import windows
+from .signatures import constant_share, lag_xcorr, line_share, psd_peak, reversal_ratio
 
 DBIC_MAX = -10.0      # accept only if Delta BIC (n_eff-corrected) is below this
 HELD_GAIN_MIN = 0.05  # and the held-out residual energy falls by at least 5 %
@@ -31,6 +32,14 @@ BACKLASH_SWITCH_NM = (0.001, 0.002, 0.004, 0.008)  # side-switch widths profiled
 PRUNED = ("tilt",)      # components tested one by one on held-out data (_prune; the COM: _fit_com)
 COM_START_M = 0.008     # COM offset starts: 0 and +-8 mm along each direction across gravity
 INTERNAL_START_HZ = (1.0, 2.0, 4.0, 8.0, 15.0)  # internal-mass frequency starts (and the PSD peak)
+# Pad-friction starts, 0.1-3 in steps of 15 %: where the object slides, the residual has narrow
+# valleys in mu (graph case contact_friction/26, mu 0.3: held-out q 20x noise at 0.3, 115x at 0.2,
+# 580x at 0.4 and 555x at 1.0, the no-effect value, from which the local fit ended at 1.13)
+CONTACT_MU_STARTS = tuple(float(x) for x in np.geomspace(0.1, 3.0, 25))
+CONSTANT_OF_LINE = 0.9   # a line whose constant alone removes >= 90 % of what the line removes is an offset
+LINE_TEXT = "a line in each joint's angle (a joint spring or another position-dependent torque)"
+CONSTANT_TEXT = ("a constant offset in each joint's reading (not position-dependent: a constant per joint removes "
+                 "as much as a line in the angle; a reading offset that the hand's servo does not see)")
 LINE_SHARE_MIN = 0.5     # share of the joint remainder that a line in q explains: a structured remainder
 # (benchmark: joint stiffness 0.93 after backlash was fitted to it, the coulomb+tilt pair 0.74 after
 # coulomb with tilt not found; every other case <= 0.19)
@@ -52,8 +61,14 @@ class Analysis:
     warnings: list[str] = field(default_factory=list)
     state: State = field(default_factory=State)
     unchecked: list[str] = field(default_factory=list)  # object effects this recording cannot test (weakly excited)
+    # groups whose held-out residual after the fits is above noise and reproducibility (threshold
+    # UNEXPLAINED_RATIO * sqrt(1 + floor^2)): {group, held_rms_norm (x noise), threshold}
+    above_threshold: list[dict] = field(default_factory=list)
     runtime_s: float = 0.0
     problem: Problem | None = None
+    # which replay was used: {"mode": "whole"/"windowed", "window_s", "how": "auto"/"set", "reason",
+    # "line", "measured"} (windows.Choice)
+    replay: dict = field(default_factory=dict)
 
 
 def _ci_excludes_null(e: Effect, th, se) -> list[int]:
@@ -68,9 +83,11 @@ def _summary(f: FitResult, effects: list[Effect]) -> dict:
         th, se = f.theta[a:a + e.k], f.se[a:a + e.k]
         a += e.k
         sig = _ci_excludes_null(e, th, se)
-        params = {p: {"value": float(v), "ci95": [float(v - Z95 * s), float(v + Z95 * s)] if np.isfinite(s) else None}
+        params = {p: {"value": float(v), "ci95": [float(v - Z95 * s), float(v + Z95 * s)] if np.isfinite(s) else None,
+                      "unit": e.unit_of(p)}
                   for p, v, s in zip(e.params, th, se) if not e.per_joint or e.params.index(p) in sig}
-        out.append({"effect": e.name, "meaning": e.meaning, "unit": e.unit, "params": params,
+        unit = e.unit if isinstance(e.unit, str) else dict(zip(e.params, e.unit))
+        out.append({"effect": e.name, "meaning": e.meaning, "unit": unit, "params": params,
                     "significant": [e.params[i] for i in sig], "ci_excludes_null": bool(sig)})
     return {"effects": out, "dbic": f.dbic, "n": f.n, "n_eff": f.n_eff, "train_rss_before": f.rss0,
             "train_rss_after": f.rss, "held_rss_before": f.held_rss0, "held_rss_after": f.held_rss,
@@ -124,7 +141,7 @@ def _best_start(prob: Problem, e: Effect | list[Effect], state: State, starts: l
 
 def _x0(prob: Problem, e: Effect, state: State) -> np.ndarray | None:
     """Starting points (on top of `state`) where the no-effect value has no gradient, or where the
-    residual has several minima (internal-mass frequency: the best of a coarse set)."""
+    residual has several minima (internal-mass frequency, pad friction: the best of a coarse set)."""
     if e.name == "saturation":
         top = max(float(np.abs(c.rec.field).max()) for c in prob.train if c.rec.has_tactile)
         return np.array([1.0 / top])
@@ -149,6 +166,8 @@ def _x0(prob: Problem, e: Effect, state: State) -> np.ndarray | None:
         f, _ = psd_peak(np.linalg.norm(r[:, :3], axis=1), C.MOCAP_HZ, fmin=1.0)
         freqs = sorted({float(np.clip(f, 1.0, 15.0)), *INTERNAL_START_HZ})
         return _best_start(prob, e, state, [np.array([0.02, fq]) for fq in freqs])
+    if e.name == "contact_friction":
+        return _best_start(prob, e, state, [np.array([mu]) for mu in (1.0, *CONTACT_MU_STARTS)])
     return None
 
 
@@ -204,14 +223,17 @@ def group_rms(prob: Problem, st: State, chans) -> dict[str, float]:
     return {g: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for g, v in acc.items()}
 
 
-def joint_line_share(prob: Problem, st: State) -> float:
+def joint_line_share(prob: Problem, st: State, constant: bool = False) -> float:
     """signatures.line_share of the joint residual (normalised) along the measured joint angles:
-    fitted on the training recordings, scored on the held-out ones."""
+    fitted on the training recordings, scored on the held-out ones. constant: the share one
+    constant per joint removes instead (signatures.constant_share)."""
     parts = {}
     for name, chans in (("train", prob.train), ("held", prob.held)):
         sims = prob.simulate(chans, [st])
         r = [prob.blocks(c, s[0], st)["q"] for c, s in zip(chans, sims)]
         parts[name] = (np.concatenate(r), np.concatenate([c.rec.q for c in chans]))
+    if constant:
+        return constant_share(parts["train"][0], parts["held"][0])
     return line_share(*parts["train"], *parts["held"])
 
 
@@ -220,7 +242,7 @@ def chaos_floor(prob: Problem, st: State, n: int = 3) -> dict[str, float]:
     from the nominal replay (held-out recordings): residual below this is not attributable."""
     acc: dict[str, list] = {}
     for c in prob.held:
-        sims = c.rep.run([st.engine] * (n + 1), np.vstack([c.rep.state0[None], c.rep.perturbed_states(n)]))
+        sims = c.rep.run([st.engine] * (n + 1), np.concatenate([c.rep.nominal_states(), c.rep.perturbed_states(n)]))
         p0 = c.predict(sims[0], st)
         for s in sims[1:]:
             p = c.predict(s, st)
@@ -334,11 +356,12 @@ def _fit_candidate(prob: Problem, e: Effect, state: State, floor_rss: dict | Non
     """One candidate fitted alone on top of `state`: its summary, with the fitted state."""
     t0 = time.time()
     if e.per_joint and e.kind == "engine":
-        # screen with one value shared by all joints; fit per joint only if that is promising
+        # screen with one value shared by all joints; fit per joint only if that is promising (always
+        # for an effect without a common sign, e.screen False: the tied value is then only the start)
         et = tied(e)
         ft = fit(prob, [et], state)
         s = _summary(ft, [et])
-        if s["dbic"] < 0 or s["held_gain"] >= 0.02:   # lenient: the tied value may fit half the joints
+        if not e.screen or s["dbic"] < 0 or s["held_gain"] >= 0.02:   # lenient: the tied value may fit half the joints
             screen = {"dbic": s["dbic"], "held_gain": s["held_gain"]}
             f = fit(prob, [e], state, np.full(16, ft.theta[0]))
             s = _summary(f, [e])
@@ -373,19 +396,52 @@ def _fit_candidate(prob: Problem, e: Effect, state: State, floor_rss: dict | Non
 
 
 def analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], progress=print,
-            only: list[str] | None = None, workers: int | None = None) -> Analysis:
+            only: list[str] | None = None, workers: int | None = None, replay: str | float = "auto") -> Analysis:
     """workers: candidate fits run at once (default: one per two cores, at least 2; each rollout
-    batch also uses two threads)."""
+    batch also uses two threads). replay: "auto" (windows.choose: the whole recording unless its
+    replay's reproducibility says otherwise), "whole", or a window length in seconds (windowed,
+    multiple-shooting replay; Replayer)."""
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers must be an integer >= 1 (candidate fits run at once), got {workers!r}")
+    replay = windows.parse_replay(replay)
     # single-threaded BLAS: its products here are small (J^T J), and its idle threads spin against
     # the rollout threads (wide object-mass case on 2 cores: 45 -> 28 s of CPU, 18.8 -> 15.9 s)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _analyze(cfg, train, held, progress, only, workers or max(2, (os.cpu_count() or 2) // 2))
+        return _analyze(cfg, train, held, progress, only, workers or max(2, (os.cpu_count() or 2) // 2), replay)
+
+
+def verdict(res: "Analysis") -> str:
+    """The verdict from what was named, found but not named, and left."""
+    if not res.accepted and any(u.get("outside_library") for u in res.unexplained):
+        return "unexplained"      # structured, and not by anything the library has
+    if res.ambiguous and not res.accepted:
+        return "ambiguous"        # something was found, the data cannot name it
+    if res.unexplained:
+        return "unexplained" if not res.accepted else "partly_explained"
+    if res.accepted:
+        # explained only with every group's held-out residual within noise and reproducibility;
+        # residual left above it (even if most of the excess is gone) is partly explained
+        return "partly_explained" if res.above_threshold else "explained"
+    if res.unchecked:
+        return "nothing_detected"  # among what this recording can test; `unchecked` lists the rest
+    return "nothing_missing"
+
+
+def residual_line(a: "Analysis") -> str:
+    """The held-out residual beside the verdict: "held-out q 8.6x noise (threshold 1.5x)", per group
+    above its threshold; else the largest group's multiple within it."""
+    after = a.residual.get("after", {}).get("held", {})
+    if a.above_threshold:
+        return "; ".join(f"held-out {x['group']} {x['held_rms_norm']:.1f}x noise (threshold {x['threshold']:.1f}x)"
+                         for x in a.above_threshold)
+    if not after:
+        return ""
+    g = max(after, key=after.get)
+    return f"held-out residual within noise and reproducibility (largest: {g} {after[g]:.1f}x noise)"
 
 
 def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], progress, only: list[str] | None,
-             workers: int) -> Analysis:
+             workers: int, replay: str | float = "auto") -> Analysis:
     t_start = time.time()
     res = Analysis()
     for r in train + held:
@@ -400,6 +456,14 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
     res.unidentifiable = rep
     progress(f"[mismatch] replaying {len(train)} training + {len(held)} held-out recordings")
     prob = Problem([Channel(Replayer(cfg, r)) for r in train], [Channel(Replayer(cfg, r)) for r in held])
+    reps = [c.rep for c in prob.train + prob.held]
+    choice = windows.choose(reps, prob.sigma, UNEXPLAINED_RATIO) if replay == "auto" else windows.fixed(replay)
+    if choice.window_s is not None:
+        windows.apply(reps, choice)
+        prob = Problem(prob.train, prob.held)   # its rollouts and noise floors are the windowed replay's
+    res.replay = {"mode": choice.mode, "window_s": choice.window_s, "how": choice.how, "reason": choice.reason,
+                  "line": choice.line(), "measured": choice.measured}
+    progress(f"[mismatch] {choice.line()}")
     res.problem = prob
     for c in prob.train + prob.held:   # replayed from the simulator's exact start: its motion is known
         if c.rep.sim_start:
@@ -516,6 +580,7 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
         accepted_names += [n for n in win.get("alternatives", []) if n not in accepted_names]
         entry = {k: v for k, v in win.items() if k != "state"}
         (res.ambiguous if win.get("status") == "ambiguous" else res.accepted).append(entry)
+    state = _polish(prob, res, state, progress)
     res.state = state
     res.residual["after"] = {"train": group_rms(prob, state, prob.train), "held": group_rms(prob, state, prob.held)}
     res.locate["after"] = locate(prob, state, "after")
@@ -527,6 +592,8 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
     for g, v in res.residual["after"]["held"].items():
         b = res.residual["before"]["held"][g]
         lim = UNEXPLAINED_RATIO * np.sqrt(1.0 + floor.get(g, 0.0) ** 2)
+        if v > lim:   # above noise and reproducibility: the verdict cannot be `explained`
+            res.above_threshold.append({"group": g, "held_rms_norm": float(v), "threshold": float(lim)})
         if v <= lim or (b ** 2 - 1) <= 0:
             continue
         entry = {"group": g, "held_rms_norm": v, "before": b, "excess_left": float((v ** 2 - 1) / (b ** 2 - 1)),
@@ -576,21 +643,56 @@ def _analyze(cfg: SceneConfig, train: list[Recording], held: list[Recording], pr
             x.setdefault("fix", rep[weak[0]][len(decide.WEAK):])
     named = {e["effect"] for x in res.accepted for e in x["effects"]}
     res.unchecked = [w for w in weak if w not in named]
-    if not res.accepted and any(u.get("outside_library") for u in res.unexplained):
-        res.verdict = "unexplained"      # structured, and not by anything the library has
-    elif res.ambiguous and not res.accepted:
-        res.verdict = "ambiguous"        # something was found, the data cannot name it
-    elif res.unexplained:
-        res.verdict = "unexplained" if not res.accepted else "partly_explained"
-    elif res.accepted:
-        res.verdict = "explained"
-    elif res.unchecked:
-        res.verdict = "nothing_detected"  # among what this recording can test; `unchecked` lists the rest
+    for x in res.accepted:   # named although weakly excited: say why both hold
+        for e in x["effects"]:
+            if e["effect"] in weak:
+                e["weakly_excited_but_named"] = (
+                    "the excitation report lists it as weakly excited (the object barely moves relative to the "
+                    "hand), yet it passed every gate on this data (dBIC, held-out gain beyond the simulation's own "
+                    "reproducibility, an interval excluding no effect)"
+                    + (" and no group is left above noise" if not res.above_threshold else "")
+                    + ": the name rests on a small signal, so its value is less certain than the interval says; "
+                    + rep[e["effect"]][len(decide.WEAK):].split("; ")[-1])
+    res.verdict = verdict(res)
     if any(set(x.get("alternatives", [])) == set(decide.DELAYS) for x in res.ambiguous):
         res.warnings.append("a delay was found, but actuation vs joint-sensor delay are not separable from this data "
                             "(see ambiguous): the value is reliable, the name is not")
     res.runtime_s = time.time() - t_start
     return res
+
+
+def _polish(prob: Problem, res: Analysis, state: State, progress) -> State:
+    """All fitted engine/sensor effects refitted together from their greedy values. A later round
+    fits its effect with the earlier ones held, so an earlier effect keeps what it absorbed of the
+    later one: an actuation delay of 30 ms with 0.03 N*m of dry friction came out as 32 ms with the
+    friction 25 % low. Kept only if the joint fit lowers both the training and the held-out residual;
+    the accepted entries' values are updated (intervals from the joint fit)."""
+    entries = [x for x in res.accepted + res.ambiguous if x.get("effects")]
+    names = [e["effect"] for x in entries for e in x["effects"]]
+    if len(names) < 2 or len(set(names)) != len(names) or "com_offset" in names or "backlash" in names:
+        return state
+    effs = [BY_NAME[n] for n in names]
+    x0 = np.concatenate([_vals({"state": state}, e) for e in effs])
+    f = fit(prob, effs, State(), x0)
+    f0 = held_rss(prob, state)
+    if not (f.rss < _train_rss(prob, state) and f.held_rss <= f0):
+        return state
+    progress(f"[mismatch] joint refit of {', '.join(names)}: training and held-out residual lower -> kept")
+    summ = _summary(f, effs)
+    by = {e["effect"]: e for e in summ["effects"]}
+    for x in entries:
+        x["effects"] = [dict(by[e["effect"]], **{k: v for k, v in e.items() if k not in by[e["effect"]]})
+                        for e in x["effects"]]
+        x["joint_refit"] = names
+        for e in x["effects"]:   # an ambiguous entry's estimates: the refitted value of the effect it fitted
+            if e["effect"] in x.get("estimates", {}):
+                x["estimates"][e["effect"]] = {p: v["value"] for p, v in e["params"].items()}
+    return f.state
+
+
+def _train_rss(prob: Problem, st: State) -> float:
+    sims = prob.simulate(prob.train, [st])
+    return float(np.sum(prob.vector(prob.train, [s[0] for s in sims], st)[0] ** 2))
 
 
 def _joint_structure(res: Analysis, prob: Problem, state: State, entry: dict, before: float, after: float,
@@ -605,20 +707,25 @@ def _joint_structure(res: Analysis, prob: Problem, state: State, entry: dict, be
     progress(f"[mismatch] joint residual left: {100 * share:.0f} % of it is a line in the joint angle")
     if share < LINE_SHARE_MIN:
         return False
-    entry["structure"] = "a line in each joint's angle (a position-dependent torque)"
+    # a constant per joint is a line with no slope: a reading offset, not a position-dependent torque
+    entry["constant_share"] = const = joint_line_share(prob, state, constant=True)
+    constant = const >= CONSTANT_OF_LINE * share
+    what = CONSTANT_TEXT if constant else LINE_TEXT
+    entry["structure"] = what
     res.unexplained.append(entry)
     line_before = joint_line_share(prob, State())
     gain = 1.0 - after ** 2 / before ** 2
     entry["line_before_share"], entry["accepted_gain"] = line_before, gain
+    if constant:
+        progress(f"[mismatch] joint residual left: {100 * const:.0f} % of it is a constant per joint")
     if res.accepted and line_before >= gain:
-        entry["outside_library"] = ("a line in each joint's angle: a joint spring or another position-dependent "
-                                    f"torque, which no library effect models (it explains {100 * line_before:.0f} % "
+        entry["outside_library"] = (f"{what}, which no library effect models (it explains {100 * line_before:.0f} % "
                                     f"of the joint residual, the accepted effects {100 * gain:.0f} %)")
-        _demote_joint_stand_ins(res, share, progress)
+        _demote_joint_stand_ins(res, share, progress, what)
     return True
 
 
-def _demote_joint_stand_ins(res: Analysis, share: float, progress) -> None:
+def _demote_joint_stand_ins(res: Analysis, share: float, progress, what: str = "") -> None:
     """The joint remainder is structured along q (outside the library): the accepted effects that act
     on the joints fitted part of it and may be stand-ins; they are reported, not named."""
     keep = []
@@ -632,9 +739,13 @@ def _demote_joint_stand_ins(res: Analysis, share: float, progress) -> None:
                                   estimates={n: _estimate(x, BY_NAME[n]) for n in effs},
                                   reason=f"fits part of the joint residual, but {100 * share:.0f} % of what it leaves "
                                          "is a line in the joint angle, which no library effect models: it may "
-                                         "stand in for an effect outside the library (e.g. joint stiffness)",
-                                  fix="check the joints for a spring-like torque (hold poses across the range: the "
-                                      "error grows with the angle); the simulator needs that term, not this one"))
+                                         "stand in for an effect outside the library ("
+                                         + ("a constant offset in the joint reading" if what == CONSTANT_TEXT
+                                            else "e.g. joint stiffness") + ")",
+                                  fix=("compare the joint readings with the true angles at a few known poses (a "
+                                       "constant difference is a reading offset)" if what == CONSTANT_TEXT else
+                                       "check the joints for a spring-like torque (hold poses across the range: the "
+                                       "error grows with the angle)") + "; the simulator needs that term, not this one"))
     res.accepted = keep
 
 
@@ -694,7 +805,7 @@ def _vals(s: dict, e: Effect) -> np.ndarray:
     x = null.copy()
     src = {"actuation_delay": lambda: [th.engine.act_delay], "sensor_delay": lambda: [th.sensor.sensor_delay],
            "torque_scale": lambda: th.engine.torque_scale, "coulomb": lambda: th.engine.coulomb,
-           "viscous": lambda: th.engine.viscous, "backlash": lambda: th.sensor.backlash, "tilt": lambda: th.engine.tilt,
+           "viscous": lambda: th.engine.viscous, "encoder_offset": lambda: th.engine.encoder_offset, "backlash": lambda: th.sensor.backlash, "tilt": lambda: th.engine.tilt,
            "object_mass": lambda: [th.engine.mass_scale], "com_offset": lambda: th.engine.com_offset,
            "internal_mass": lambda: [th.engine.internal_mass, th.engine.internal_freq],
            "contact_friction": lambda: [th.engine.pad_friction if th.engine.pad_friction is not None else 1.0],

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import constants as C
-from .recording import Recording, RecordingError
+from .recording import Recording, RecordingError, trim_to_commands
 
 
 def _resent(stamp_ns: np.ndarray, *arrays: np.ndarray) -> np.ndarray:
@@ -21,6 +21,29 @@ def _resent(stamp_ns: np.ndarray, *arrays: np.ndarray) -> np.ndarray:
             same &= np.all((a[1:] == a[:-1]) | (np.isnan(a[1:]) & np.isnan(a[:-1])), axis=1)
         keep[1:] = ~same
     return keep
+
+
+def _last_of_stamp(stamp_ns: np.ndarray) -> np.ndarray:
+    """Mask keeping the last sample of each run of equal stamps (a repeated stamp with other content:
+    a publisher that re-stamped a sample, e.g. before its clock started); the stream's order kept."""
+    st = np.asarray(stamp_ns, np.int64)
+    keep = np.ones(len(st), bool)
+    if len(st) > 1:
+        keep[:-1] = st[1:] != st[:-1]
+    return keep
+
+
+def _clean(stamp_ns, stream: str, notes: list[str], *arrays):
+    """Mask of the samples to keep: lockstep re-sends (same stamp and content) dropped silently,
+    then of the samples sharing a stamp only the last, with a note."""
+    k = _resent(stamp_ns, *arrays)
+    k2 = np.zeros(len(k), bool)
+    idx = np.flatnonzero(k)
+    k2[idx[_last_of_stamp(np.asarray(stamp_ns)[idx])]] = True
+    n = int(k.sum() - k2.sum())
+    if n:
+        notes.append(f"{stream}: {n} sample(s) with a repeated timestamp dropped (the last of each stamp kept)")
+    return k2
 
 
 def from_bag(path: str | Path) -> Recording:
@@ -41,20 +64,24 @@ def from_bag(path: str | Path) -> Recording:
     ns0 = int(js.stamp_ns[0]) if len(js) else 0
     to_s = lambda ns: (np.asarray(ns, np.int64) - ns0) * 1e-9   # integer offset first: float64 keeps ns
     t0 = 0.0
-    k = _resent(js.stamp_ns, js.position, js.velocity, js.effort)
-    rec = Recording(name=Path(path).stem, t_cmd=to_s(cmd.stamp_ns) - t0, q_cmd=cmd.position,
+    notes: list[str] = []
+    k = _clean(js.stamp_ns, C.TOPIC_JOINT_STATES, notes, js.position, js.velocity, js.effort)
+    kc = _clean(cmd.stamp_ns, labels.get("command_source", C.TOPIC_JOINT_CMD), notes, cmd.position)
+    # named by its path: the recorder names every bag folder `bag`
+    rec = Recording(name=str(path), t_cmd=to_s(cmd.stamp_ns[kc]) - t0, q_cmd=cmd.position[kc],
                     t_js=to_s(js.stamp_ns[k]) - t0, q=js.position[k], qd=js.velocity[k], effort=js.effort[k],
                     joint_names=tuple(js.names) or C.JOINT_NAMES, meta=labels)
     if C.TOPIC_OBJECT_POSE in bag:
         p = bag.pose(C.TOPIC_OBJECT_POSE)
-        k = _resent(p.stamp_ns, p.position, p.quat_wxyz)
+        k = _clean(p.stamp_ns, C.TOPIC_OBJECT_POSE, notes, p.position, p.quat_wxyz)
         rec.t_pose, rec.obj_pos, rec.obj_quat = to_s(p.stamp_ns[k]) - t0, p.position[k], p.quat_wxyz[k]
     if C.TOPIC_RESKIN_RAW in bag:
         c = bag.cloud(C.TOPIC_RESKIN_RAW)
         f = c.field("bx", "by", "bz")
-        k = _resent(c.stamp_ns, f)
+        k = _clean(c.stamp_ns, C.TOPIC_RESKIN_RAW, notes, f)
         rec.t_tac, rec.field = to_s(c.stamp_ns[k]) - t0, f[k]
-    return rec
+    rec.meta["notes"] = notes
+    return trim_to_commands(rec)
 
 
 def load_any(path: str | Path) -> Recording:

@@ -18,7 +18,7 @@ class Effect:
     name: str
     kind: str                 # "engine" (needs rollouts) | "sensor" (post-rollout)
     params: tuple[str, ...]   # parameter names (per-joint effects: 16, joint_0.0 .. joint_15.0)
-    unit: str
+    unit: str | tuple[str, ...]   # one for every parameter, or one per parameter
     null: float               # no-effect value of every parameter
     lo: float
     hi: float
@@ -27,10 +27,21 @@ class Effect:
     set: Callable[[State, np.ndarray], None]
     meaning: str
     per_joint: bool = False
+    # a per-joint engine effect is first screened with one value for all joints (analyze); False: the
+    # tied fit only starts the per-joint one, which always runs (an encoder offset has no common sign:
+    # the tied fit of -0.1 rad on the flexion joints stayed at 0, and the per-joint fit, which finds
+    # it from there, never ran; from 0 instead of the tied 0.05 the per-joint fit of +0.05 stopped)
+    screen: bool = True
 
     @property
     def k(self) -> int:
         return len(self.params)
+
+    def unit_of(self, param: str) -> str:
+        """The unit of one parameter (internal_mass: m in kg, f in Hz)."""
+        if isinstance(self.unit, str):
+            return self.unit
+        return self.unit[self.params.index(param)]
 
 
 def _pj(name):
@@ -68,13 +79,16 @@ LIBRARY: tuple[Effect, ...] = (
            "viscous joint friction: a torque opposing motion proportional to speed", True),
     Effect("backlash", "sensor", _pj("beta"), "rad", 0.0, 0.0, 0.1, 0.002, (), _set("backlash", True),
            "free play between motor and link: the link sits beta behind the side the motor pushes", True),
+    Effect("encoder_offset", "engine", _pj("o"), "rad", 0.0, -0.2, 0.2, 0.005, (), _set("encoder_offset"),
+           "a joint encoder's zero is off (calibration error): the hand reads q + o and its PD servos that reading, "
+           "so the link sits o short of where the joint state says", True, False),
     Effect("tilt", "engine", ("about_x", "about_y"), "rad", 0.0, -0.6, 0.6, 0.02, (), _set("tilt"),
            "the hand is tilted: gravity comes from another direction"),
     Effect("object_mass", "engine", ("scale",), "-", 1.0, 0.2, 5.0, 0.1, ("object",), _set("mass_scale"),
            "the object is heavier or lighter than modelled"),
     Effect("com_offset", "engine", ("x", "y", "z"), "m", 0.0, -0.03, 0.03, 0.003, ("object",), _set("com_offset"),
            "the object's centre of mass is off its geometric centre"),
-    Effect("internal_mass", "engine", ("m", "f"), "kg, Hz", 0.0, 0.0, 20.0, 0.01, ("object",), _internal,
+    Effect("internal_mass", "engine", ("m", "f"), ("kg", "Hz"), 0.0, 0.0, 20.0, 0.01, ("object",), _internal,
            "a mass moves inside the object on a sprung mode (sloshing)"),
     Effect("contact_friction", "engine", ("mu",), "-", 1.0, 0.05, 3.0, 0.05, ("object",), _set("pad_friction"),
            "the object-palm contact has another friction (e.g. a plastic sheet on the pad)"),
@@ -93,7 +107,8 @@ BY_NAME = {e.name: e for e in LIBRARY}
 # object_mass x1.09 with the internal-mass fit at 1 % less BIC).
 CONFUSABLE = (("actuation_delay", "viscous"), ("actuation_delay", "sensor_delay"), ("coulomb", "backlash"),
               ("object_mass", "internal_mass"), ("tilt", "object_mass"), ("coulomb", "viscous"), ("torque_scale", "backlash"), ("tilt", "backlash"),
-              ("tilt", "torque_scale"), ("viscous", "torque_scale"))
+              ("tilt", "torque_scale"), ("viscous", "torque_scale"),
+              ("tilt", "encoder_offset"))
 
 # bounds of the internal-mass parameters differ per parameter
 PARAM_BOUNDS = {"internal_mass": (np.array([0.0, 0.5]), np.array([0.2, 20.0]), np.array([0.01, 0.5]), np.array([0.0, 3.0]))}

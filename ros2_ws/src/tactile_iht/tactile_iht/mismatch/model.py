@@ -8,7 +8,6 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 
-import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -101,7 +100,7 @@ class Channel:
         rec, sen, rep = self.rec, st.sensor, self.rep
         out = {}
         t = rec.t_js - sen.sensor_delay
-        q = sim.at("q", t)
+        q = sim.at("q", t) + np.asarray(st.engine.encoder_offset, float)   # the encoders read link + offset
         if np.any(sen.backlash != 0):
             # the link rests on the side of the gap the transmitted load pushes it to
             tau = sim.link_torque(rep.idx.dof_hand)

@@ -93,7 +93,45 @@ class Recording:
                          meta=ast.literal_eval(str(z["meta"])) if "meta" in z.files else {})
 
 
-def _check_times(name: str, stream: str, t: np.ndarray, nominal_hz: float) -> None:
+def trim_to_commands(rec: Recording) -> Recording:
+    """The part of a recording that its commands cover, with a note for each cut (rec.meta["notes"]):
+    - the lead before the first command, when the commands are sent ones (/allegro/joint_cmd: the
+      recorder starts before the policy acts, and what the hand held before is not in the bag; a
+      simulator's /sim/joint_target starts with the target it held from t = 0 and is kept whole);
+    - the tail more than one command period after the last command (the policy stopped, the
+      graph went on recording).
+    Every stream is cut to the same window. Mutates and returns rec."""
+    notes = rec.meta.setdefault("notes", [])
+    if len(rec.t_cmd) == 0 or len(rec.t_js) == 0:
+        return rec
+    lo, hi = float(rec.t_js[0]), float(rec.t_js[-1])
+    start = lo
+    if rec.meta.get("command_source") != C.TOPIC_JOINT_TARGET and rec.t_cmd[0] > lo + 1.0 / C.PD_HZ:
+        start = float(rec.t_cmd[0])
+        notes.append(f"trimmed the first {start - lo:.3f} s (before the first command: what the hand held then is "
+                     "not in the recording)")
+    end = hi
+    if hi > rec.t_cmd[-1] + 1.0 / C.POLICY_HZ:
+        end = float(rec.t_cmd[-1] + 1.0 / C.POLICY_HZ)
+        notes.append(f"trimmed the last {hi - end:.3f} s (after the last command at {rec.t_cmd[-1] - lo:.3f} s: the "
+                     "policy had stopped)")
+    if start == lo and end == hi:
+        return rec
+    for t_name, arrays in (("t_js", ("q", "qd", "effort")), ("t_pose", ("obj_pos", "obj_quat")), ("t_tac", ("field",))):
+        t = getattr(rec, t_name)
+        if t is None:
+            continue
+        keep = (t >= start - 1e-9) & (t <= end + 1e-9)
+        setattr(rec, t_name, t[keep])
+        for a in arrays:
+            if getattr(rec, a) is not None:
+                setattr(rec, a, getattr(rec, a)[keep])
+    return rec
+
+
+def _check_times(name: str, stream: str, t: np.ndarray, nominal_hz: float, warnings: list[str] | None = None) -> None:
+    """Raise on a clock jump or a gap; a gap in the commands (warnings given) is a held target: the
+    driver holds the last one (and sim_node its PD target), as the replay's zero-order hold does."""
     if t.ndim != 1 or len(t) < 2:
         raise RecordingError(f"{name}: stream {stream} has {len(t)} samples; need at least 2")
     if not np.all(np.isfinite(t)):
@@ -105,6 +143,10 @@ def _check_times(name: str, stream: str, t: np.ndarray, nominal_hz: float) -> No
         raise RecordingError(f"{name}: clock jump in {stream}: timestamp goes from {t[k]:.4f} s to {t[k + 1]:.4f} s "
                              f"at sample {k + 1} (times must increase); split the recording at the jump")
     gaps = np.flatnonzero(dt > max(MAX_GAP_S, 5.0 / nominal_hz))
+    if len(gaps) and warnings is not None:
+        warnings.append(f"{name}: {stream} pauses {len(gaps)} time(s) (longest {dt[gaps].max():.3f} s, first after "
+                        f"t = {t[gaps[0]] - t[0]:.3f} s): the last target is held there, as the hand's driver does")
+        return
     if len(gaps):
         k = gaps[0]
         raise RecordingError(f"{name}: clock jump or dropout in {stream}: {dt[k]:.3f} s without samples after "
@@ -127,7 +169,8 @@ def validate(rec: Recording, min_duration: float = MIN_DURATION_S) -> list[str]:
             raise RecordingError(f"{rec.name}: {nm} must have shape (N, 16), got {arr.shape}")
     if len(rec.t_cmd) != len(rec.q_cmd) or len(rec.t_js) != len(rec.q):
         raise RecordingError(f"{rec.name}: timestamps and values differ in length")
-    _check_times(rec.name, C.TOPIC_JOINT_CMD, rec.t_cmd, C.POLICY_HZ)
+    warnings += [f"{rec.name}: {n}" for n in rec.meta.get("notes", [])]
+    _check_times(rec.name, rec.meta.get("command_source", C.TOPIC_JOINT_CMD), rec.t_cmd, C.POLICY_HZ, warnings)
     _check_times(rec.name, C.TOPIC_JOINT_STATES, rec.t_js, C.PD_HZ)
     if rec.has_object:
         _check_times(rec.name, C.TOPIC_OBJECT_POSE, rec.t_pose, C.MOCAP_HZ)
@@ -150,7 +193,9 @@ def validate(rec: Recording, min_duration: float = MIN_DURATION_S) -> list[str]:
                 f"{rec.name}: the object is moving at {1e3 * v:.1f} mm/s (+-{1e3 * se:.1f}) when the recording starts: a replay "
                 "starts it from a pose known only to the mocap noise, and in contact that makes the simulation's "
                 "joints and object non-reproducible (the reproducibility floor), which limits what object effects "
-                "can be named; start recording from a settled grasp, with the object at rest")
+                "can be named; record instead from a settled grasp: start the recorder while the hand holds the "
+                "object still (>= 0.5 s at rest before the first command, e.g. the policy's settle phase), or cut "
+                "the recording where the object is at rest")
     lo, hi = rec.t_js[0], rec.t_js[-1]
     if rec.t_cmd[0] > lo + 0.5 or rec.t_cmd[-1] < hi - 1.0:
         warnings.append(f"commands cover {rec.t_cmd[0] - lo:+.2f}..{rec.t_cmd[-1] - lo:+.2f} s of the joint-state span; "

@@ -39,6 +39,15 @@ SIM_START_TOL = 0.5 * C.RAD_PER_TICK + 1e-9  # rad: a recording whose first join
                       # start within half an encoder tick (sim_node reports ticks by default)
 STAMP_TOL = 1e-6      # s: a command stamped within this of a physics step's start acts from that step
                       # (stamps are integer ns, the grid is float: 0.05 s - 1/300 s is 46666667 ns)
+# A window's measured start state: local quadratic fits, of the joint angles over +-JOINT_FIT_S (11
+# samples at 300 Hz) and of the object pose over +-OBJECT_FIT_S (48 poses at 240 Hz). Chosen on a
+# clean 20 s graph bag (seed 40), windowed residual at 0.25 s windows: line fits over +-25 ms gave
+# q 7.7x / obj 1.5x noise; the object's quadratic over +-0.1 s obj 1.1x; joints' quadratic over
+# +-17 ms with the recorded velocity q 3.5x (the line's slope 4.9x, +-33 ms 4.3x)
+JOINT_FIT_S = 0.017
+OBJECT_FIT_S = 0.1
+FIT_DEG = 2
+SIGMA_QD_MIN = 1e-3   # rad/s: the least joint-velocity uncertainty of a window's measured start
 
 
 @dataclass
@@ -49,6 +58,7 @@ class EngineParams:
     torque_scale: np.ndarray = field(default_factory=lambda: np.ones(16))  # actual / nominal PD torque
     coulomb: np.ndarray = field(default_factory=lambda: np.zeros(16))      # N*m
     viscous: np.ndarray = field(default_factory=lambda: np.zeros(16))      # N*m*s/rad
+    encoder_offset: np.ndarray = field(default_factory=lambda: np.zeros(16))  # rad, reading - link angle
     tilt: np.ndarray = field(default_factory=lambda: np.zeros(2))          # rad, gravity rotation about world x, y
     mass_scale: float = 1.0                                                 # object mass factor
     com_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))    # m, object frame
@@ -103,6 +113,21 @@ def tool_model(cfg: SceneConfig, internal: bool = True) -> mujoco.MjModel:
     return model
 
 
+def grid_origin(t_js: np.ndarray, dt: float) -> float:
+    """The time of the physics step nearest the first joint state, on the grid the joint states are
+    sampled on: the first stamp moved by the median phase of all stamps relative to it (modulo dt).
+    Joint states come from the 300 Hz PD loop (the robot's driver, sim_node's physics), so their
+    stamps lie on its grid up to jitter; anchoring the replay on the first stamp alone put the
+    generator's jittered recordings (first stamp 0.4-0.6 ms after the truth's grid) on a shifted
+    grid, a third of the 20 Hz commands one step early or late: 1.5 mrad on a clean free recording,
+    26x noise, `unexplained`. Exact stamps (sim_node) give the first stamp."""
+    t = np.asarray(t_js, float)
+    t0 = float(t[0])
+    for _ in range(3):   # re-centred on the estimate: the first stamp's own jitter would wrap the tails
+        t0 += float(np.median(np.mod(t - t0 + 0.5 * dt, dt) - 0.5 * dt))
+    return t0 - dt * round((t0 - float(t[0])) / dt)   # the grid point nearest the first stamp
+
+
 def tilted_gravity(tilt_deg: float, tilt) -> np.ndarray:
     """(3,) m/s^2, world frame: the scene's gravity (scene.gravity_vector) turned by the tilt effect's
     (about world x, about world y) rad, x first. The replay and the overlay both use it."""
@@ -112,11 +137,37 @@ def tilted_gravity(tilt_deg: float, tilt) -> np.ndarray:
     return ry @ rx @ gravity_vector(tilt_deg)
 
 
+def _poly_fit(t: np.ndarray, y: np.ndarray, t0: float, deg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares polynomial of degree deg in (t - t0) per column: (value at t0, slope at t0,
+    their standard errors). Fewer than deg + 2 samples: the nearest sample, zero slope, infinite
+    errors."""
+    ok = np.all(np.isfinite(y), axis=1)
+    t, y = t[ok], y[ok]
+    if len(t) < deg + 2:
+        k = int(np.argmin(np.abs(t - t0))) if len(t) else None
+        a = y[k].copy() if k is not None else np.full(y.shape[1], np.nan)
+        return a, np.zeros(y.shape[1]), np.full(y.shape[1], np.inf), np.full(y.shape[1], np.inf)
+    X = np.stack([(t - t0) ** i for i in range(deg + 1)], 1)
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    r = y - X @ coef
+    s2 = np.sum(r ** 2, axis=0) / (len(t) - deg - 1)
+    inv = np.linalg.inv(X.T @ X)
+    return coef[0], coef[1], np.sqrt(s2 * inv[0, 0]), np.sqrt(s2 * inv[1, 1])
+
+
 class Replayer:
     """Replays one recording. `run([EngineParams, ...])` -> list of SimOut on the physics grid
-    (nthread rollout threads per call; callable from several threads at once)."""
+    (nthread rollout threads per call; callable from several threads at once).
 
-    def __init__(self, cfg: SceneConfig, rec: Recording, nthread: int = 2):
+    window_s: None replays the whole recording from its initial state; a length in seconds cuts
+    it into consecutive windows of that many physics steps (multiple shooting): window 0 starts
+    from the whole replay's initial state, every later one from the state measured at its start
+    (`measured_state`: joint angles and velocities, object pose and velocity from local quadratic
+    fits of the recorded streams, the contact solver's warm start from that state), each runs the
+    recorded commands through its steps, and the SimOut is the windows' outputs laid end to end
+    (the sample at a window's start is its measured start state)."""
+
+    def __init__(self, cfg: SceneConfig, rec: Recording, nthread: int = 2, window_s: float | None = None):
         self.cfg, self.rec = cfg, rec
         if rec.has_object and cfg.object == "none":
             raise ValueError(f"{rec.name} has an object pose stream but the scene config has object 'none'")
@@ -131,7 +182,7 @@ class Replayer:
         self.visc = np.array([m.actuator(f"mm_visc_{i}").id for i in range(16)])
         self.kp, self.kd, self.tau_max = cfg.gains.arrays()
         self.dt = m.opt.timestep
-        self.t0 = float(rec.t_js[0])
+        self.t0 = grid_origin(rec.t_js, self.dt)
         self.nstep = int(np.ceil(rec.duration / self.dt)) + 2
         self.t_grid = self.t0 + self.dt * np.arange(1, self.nstep + 1)
         self.t_out = np.concatenate([[self.t0], self.t_grid])   # rollout outputs: initial state, then each step
@@ -171,6 +222,90 @@ class Replayer:
         if mx is not None and (mx.jnt_qposadr[self.internal_jnt] != m.nq or mx.jnt_dofadr[self.internal_jnt] != m.nv
                                or mx.nu != m.nu):
             raise RuntimeError("the structured tool model must only append the internal slide joint")
+        self.set_window(window_s)
+
+    # ------------------------------------------------------------------------------------------
+    def set_window(self, window_s: float | None) -> None:
+        """None: the whole recording from its initial state; else windows of round(window_s / dt)
+        physics steps (at least one), each from the measured state at its start. Rollouts made
+        before a change are not this replay's any more (fit.Problem caches them: build a new one)."""
+        if window_s is not None and not (np.isfinite(window_s) and window_s > 0):
+            raise ValueError(f"replay window must be a positive number of seconds, got {window_s!r}")
+        self.window_s = None
+        self.starts = np.array([0])
+        self.win_len = self.nstep
+        if window_s is None or int(round(window_s / self.dt)) >= self.nstep:
+            self.win_states = self.state0[None]
+            self.win_sigma = [None]
+            self.win_warm = self.warmstart[None]
+            return
+        L = max(1, int(round(window_s / self.dt)))
+        self.window_s, self.win_len = L * self.dt, L
+        self.starts = np.arange(0, self.nstep, L)
+        states, sig, warm = [self.state0], [None], [self.warmstart]
+        for k in self.starts[1:]:
+            st, sg, wm = self.measured_state(int(k))
+            states.append(st), sig.append(sg), warm.append(wm)
+        self.win_states, self.win_sigma, self.win_warm = np.array(states), sig, np.array(warm)
+
+    @property
+    def windowed(self) -> bool:
+        return self.window_s is not None
+
+    def measured_state(self, k: int) -> tuple[np.ndarray, dict, np.ndarray]:
+        """The state at grid sample k (time t_out[k]) from the recording, on `base`: (FULLPHYSICS
+        state, standard errors {"q", "qd", "pos", "rot", "lin", "ang"}, contact warm start).
+        Joint angles: a quadratic through the joint samples within JOINT_FIT_S; joint velocities:
+        the recorded velocity stream interpolated there (where it is finite; else the quadratic's
+        slope); object position and linear velocity: a quadratic through the poses within
+        OBJECT_FIT_S; orientation and angular velocity: a quadratic through the rotation vectors
+        relative to the nearest pose (world frame), the angular velocity turned into the free
+        joint's body frame. The warm start is the contact solver's solution at that state
+        (mj_forward repeated with its own acceleration as warm start), with the command held there."""
+        rec, m, ix = self.rec, self.base, self.idx
+        t = float(self.t_out[k])
+        near = np.abs(rec.t_js - t) <= JOINT_FIT_S
+        q, qd, se_q, se_qd = _poly_fit(rec.t_js[near], rec.q[near], t, FIT_DEG)
+        if not np.all(np.isfinite(q)):   # a joint without samples here: the nearest finite one
+            for j in np.flatnonzero(~np.isfinite(q)):
+                ok = np.isfinite(rec.q[:, j])
+                q[j] = rec.q[ok, j][np.argmin(np.abs(rec.t_js[ok] - t))]
+                qd[j], se_q[j], se_qd[j] = 0.0, np.inf, np.inf
+        for j in range(16):   # the hand's own velocity stream where it has one (its noise: the fit's error)
+            okd = np.isfinite(rec.qd[:, j]) & near
+            if okd.sum() >= 2:
+                qd[j] = np.interp(t, rec.t_js[okd], rec.qd[okd, j])
+        sig = {"q": np.minimum(se_q, 1e-2), "qd": np.maximum(np.minimum(se_qd, 1.0), SIGMA_QD_MIN)}
+        pos = quat = None
+        lin = ang_w = np.zeros(3)
+        if rec.has_object:
+            npose = np.abs(rec.t_pose - t) <= OBJECT_FIT_S
+            pos, lin, se_p, se_l = _poly_fit(rec.t_pose[npose], rec.obj_pos[npose], t, FIT_DEG)
+            tp, qu = rec.t_pose[npose], rec.obj_quat[npose]
+            c = int(np.argmin(np.abs(tp - t))) if len(tp) else int(np.argmin(np.abs(rec.t_pose - t)))
+            Rc = Rotation.from_quat(wxyz_to_xyzw(qu[c] if len(tp) else rec.obj_quat[c]))
+            rv = (Rotation.from_quat(wxyz_to_xyzw(qu)) * Rc.inv()).as_rotvec() if len(tp) else np.zeros((0, 3))
+            a, ang_w, se_r, se_w = _poly_fit(tp, rv, t, FIT_DEG) if len(tp) else (np.zeros(3), np.zeros(3), np.full(3, np.inf), np.full(3, np.inf))
+            R = Rotation.from_rotvec(a) * Rc
+            quat = xyzw_to_wxyz(R.as_quat())
+            sig.update(pos=np.minimum(se_p, 1e-2), lin=np.minimum(se_l, 0.1), rot=np.minimum(se_r, 0.1),
+                       ang=np.minimum(se_w, 1.0))
+        d = mujoco.MjData(m)
+        reset_data(m, d, q, pos, quat)
+        d.qvel[ix.dof_hand] = qd
+        if rec.has_object:
+            d.qvel[ix.obj_dof:ix.obj_dof + 3] = lin
+            d.qvel[ix.obj_dof + 3:ix.obj_dof + 6] = R.inv().apply(ang_w)   # free joint: body frame
+        d.ctrl[ix.act_hand] = self.held_command(np.array([t]))[0]
+        d.time = t - self.t0
+        d.qacc_warmstart[:] = 0.0
+        for _ in range(3):
+            mujoco.mj_forward(m, d)
+            d.qacc_warmstart[:] = d.qacc
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        state = np.zeros(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        return state, sig, d.qacc_warmstart.copy()
 
     def _simulator_start(self, d: mujoco.MjData) -> bool:
         """A recording that starts where the simulator starts (sim_node's episode: the scripted grasp
@@ -218,18 +353,20 @@ class Replayer:
         return t.datas[structured], t.const[structured]
 
     def _to_structured(self, states: np.ndarray) -> np.ndarray:
-        """Initial states of `base` as states of `base_x` (the internal slide at rest, appended)."""
+        """Initial states of `base` (..., nstate) as states of `base_x` (the internal slide at rest,
+        appended)."""
         m, mx = self.base, self.base_x
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         d, dx = mujoco.MjData(m), mujoco.MjData(mx)
-        out = np.zeros((len(states), mujoco.mj_stateSize(mx, spec)))
-        for i, st in enumerate(states):
+        flat = np.asarray(states).reshape(-1, np.shape(states)[-1])
+        out = np.zeros((len(flat), mujoco.mj_stateSize(mx, spec)))
+        for i, st in enumerate(flat):
             mujoco.mj_setState(m, d, st, spec)
             dx.time = d.time
             dx.qpos[:m.nq], dx.qpos[m.nq:] = d.qpos, 0.0
             dx.qvel[:m.nv], dx.qvel[m.nv:] = d.qvel, 0.0
             mujoco.mj_getState(mx, dx, out[i], spec)
-        return out
+        return out.reshape(np.shape(states)[:-1] + (out.shape[1],))
 
     def held_command(self, t: np.ndarray) -> np.ndarray:
         """Zero-order hold of the recorded targets at times t. (n, 16). Before the first recorded
@@ -257,6 +394,8 @@ class Replayer:
         m.actuator_biasprm[ia, 1] = -s * self.kp
         m.actuator_biasprm[ia, 2] = -s * self.kd
         m.actuator_forcerange[ia] = np.stack([-s * self.tau_max, s * self.tau_max], 1)
+        # encoder offset o: the PD servos the reading q + o, tau = s kp (target - q - o) - s kd qd
+        m.actuator_biasprm[ia, 0] = -s * self.kp * np.asarray(p.encoder_offset, float)
         fc = np.maximum(np.asarray(p.coulomb, float), 0.0)
         m.actuator_gainprm[self.fric, 0] = fc / V0
         m.actuator_biasprm[self.fric, 2] = -fc / V0
@@ -289,46 +428,96 @@ class Replayer:
     def gravity(self, p: EngineParams) -> np.ndarray:
         return tilted_gravity(self.cfg.tilt_deg, p.tilt)
 
-    def perturbed_states(self, n: int, sigma_q: float = 5e-5, seed: int = 0) -> np.ndarray:
-        """(n, nstate) initial states within the uncertainty of the replay's initial state: the
-        object position per axis by `sigma_pos0` (recording.initial_position_uncertainty), the hand
-        joints by sigma_q (rad; an encoder-noise bound. In the benchmark's contact cases the floor
-        is linear in the object perturbation, and the joints' own gives 1-3 % of it)."""
-        rng = np.random.default_rng(seed)
-        out = np.tile(self.state0, (n, 1))
-        for i in range(n):
-            out[i, 1 + self.idx.qpos_hand] += rng.normal(0, sigma_q, 16)
+    def perturb(self, state: np.ndarray, sig: dict | None, rng, sigma_q: float = 5e-5) -> np.ndarray:
+        """One draw of a start state within its uncertainty. sig None (the replay's initial state):
+        the object position per axis by `sigma_pos0` (recording.initial_position_uncertainty), the
+        hand joints by sigma_q (rad; an encoder-noise bound. In the benchmark's contact cases the
+        floor is linear in the object perturbation, and the joints' own gives 1-3 % of it). A
+        measured window start (sig from `measured_state`): every estimated quantity by its own
+        standard error (joint angles at least sigma_q)."""
+        out = np.array(state, float)
+        ix, a, v = self.idx, 1 + self.idx.obj_qpos, 1 + self.base.nq + self.idx.obj_dof
+        if sig is None:
+            out[1 + ix.qpos_hand] += rng.normal(0, sigma_q, 16)
             if self.rec.has_object:
-                a = 1 + self.idx.obj_qpos
-                out[i, a:a + 3] += rng.normal(0, 1, 3) * self.sigma_pos0
+                out[a:a + 3] += rng.normal(0, 1, 3) * self.sigma_pos0
+            return out
+        out[1 + ix.qpos_hand] += rng.normal(0, 1, 16) * np.maximum(sig["q"], sigma_q)
+        out[1 + self.base.nq + ix.dof_hand] += rng.normal(0, 1, 16) * sig["qd"]
+        if self.rec.has_object:
+            out[a:a + 3] += rng.normal(0, 1, 3) * sig["pos"]
+            R = Rotation.from_rotvec(rng.normal(0, 1, 3) * sig["rot"]) * Rotation.from_quat(wxyz_to_xyzw(out[a + 3:a + 7]))
+            out[a + 3:a + 7] = xyzw_to_wxyz(R.as_quat())
+            out[v:v + 3] += rng.normal(0, 1, 3) * sig["lin"]
+            out[v + 3:v + 6] += R.inv().apply(rng.normal(0, 1, 3) * sig["ang"])
         return out
 
+    def perturbed_states(self, n: int, sigma_q: float = 5e-5, seed: int = 0) -> np.ndarray:
+        """n initial states within the uncertainty of the replay's initial state(s) (`perturb`):
+        (n, nstate) for the whole replay, (n, W, nstate) windowed."""
+        rng = np.random.default_rng(seed)
+        out = np.array([[self.perturb(st, sg, rng, sigma_q) for st, sg in zip(self.win_states, self.win_sigma)]
+                        for _ in range(n)])
+        return out if self.windowed else out[:, 0]
+
+    def nominal_states(self) -> np.ndarray:
+        """The replay's own initial state(s) in `run`'s layout: (1, nstate), windowed (1, W, nstate)."""
+        return self.win_states[None] if self.windowed else self.state0[None]
+
+    def rollout_windows(self, models: list, structured: bool, init: np.ndarray, ctrls: list[np.ndarray],
+                        starts: np.ndarray, length: int, warm: np.ndarray) -> np.ndarray:
+        """Rollouts of `length` steps from grid samples `starts`, one per (model, start):
+        init (len(models), W, nstate), ctrls: per model the (nstep, nu) controls of the whole grid
+        (a window takes its own steps; past the end the last is held), warm (W, nv).
+        -> (len(models), W, length, nstate)."""
+        P, W = len(models), len(starts)
+        idx = np.minimum(starts[:, None] + np.arange(length)[None], self.nstep - 1)   # (W, L) steps
+        control = np.stack([c[idx] for c in ctrls]).reshape(P * W, length, -1)
+        state, _ = mujoco.rollout.rollout([mm for mm in models for _ in range(W)], self._scratch(structured)[0],
+                                          init.reshape(P * W, -1), control,
+                                          initial_warmstart=np.tile(warm, (P, 1)))
+        return state.reshape(P, W, length, -1)
+
     def run(self, params: list[EngineParams], state0: np.ndarray | None = None) -> list["SimOut"]:
-        """state0: (1 or len(params), nstate) initial states of `base` (default: self.state0)."""
+        """state0: initial states of `base`, (1 or len(params), nstate) for the whole replay (default:
+        self.state0), (1 or len(params), W, nstate) windowed (default: the windows' measured
+        starts, `nominal_states`)."""
         models = [self.model_for(p) for p in params]
         delays = sorted({round(p.act_delay, 9) for p in params})
         ctrls = {d: self.control(d) for d in delays}
-        init = self.state0[None] if state0 is None else np.asarray(state0)
+        init = self.nominal_states() if state0 is None else np.asarray(state0, float)
+        if not self.windowed:
+            init = init[:, None]                       # one window: the whole recording
+        offs = [np.asarray(p.encoder_offset, float) for p in params]
+        if any(np.any(o != 0) for o in offs):
+            # the initial state is measured (readings): with an encoder offset the links start o short of it
+            init = np.array([init[0 if len(init) == 1 else i] for i in range(len(params))])
+            for i, o in enumerate(offs):
+                init[i][:, 1 + self.idx.qpos_hand] -= o   # every window's start
         out: list[SimOut | None] = [None] * len(params)
         structured = [self.rec.has_object and needs_structure(p) for p in params]
+        starts, L = self.starts, self.win_len
         for group in (False, True):   # one rollout per model structure
             ids = [i for i in range(len(params)) if structured[i] == group]
             if not ids:
                 continue
-            g_init = init if len(init) == 1 else init[ids]
-            warm = self.warmstart
+            g_init = init[[0 if len(init) == 1 else i for i in ids]]
+            warm = self.win_warm
             if group:
                 g_init = self._to_structured(g_init)
-                warm = np.concatenate([warm, np.zeros(self.base_x.nv - self.base.nv)])
-            control = np.stack([ctrls[round(params[i].act_delay, 9)] for i in ids])
-            state, _ = mujoco.rollout.rollout([models[i] for i in ids], self._scratch(group)[0], g_init, control,
-                                              initial_warmstart=warm[None])
+                warm = np.concatenate([warm, np.zeros((len(warm), self.base_x.nv - self.base.nv))], 1)
+            state = self.rollout_windows([models[i] for i in ids], group, g_init,
+                                         [ctrls[round(params[i].act_delay, 9)] for i in ids], starts, L, warm)
             m = models[ids[0]]
             nq, nv = m.nq, m.nv
             for k, i in enumerate(ids):
-                s0 = g_init[0 if len(g_init) == 1 else k]   # the initial state is the sample at t0
-                qpos = np.vstack([s0[1:1 + nq], state[k, :, 1:1 + nq]])
-                qvel = np.vstack([s0[1 + nq:1 + nq + nv], state[k, :, 1 + nq:1 + nq + nv]])
+                # windows end to end: each window's start sample is its initial state, then its steps
+                full = np.empty((self.nstep + 1, state.shape[-1]))
+                for w, k0 in enumerate(starts):
+                    n = min(L, self.nstep - int(k0))
+                    full[k0] = g_init[k, w]
+                    full[k0 + 1:k0 + 1 + n] = state[k, w, :n]
+                qpos, qvel = full[:, 1:1 + nq], full[:, 1 + nq:1 + nq + nv]
                 o = SimOut(t=self.t_out, q=qpos[:, self.idx.qpos_hand], qd=qvel[:, self.idx.dof_hand],
                            qpos=qpos, qvel=qvel, model=models[i])
                 if self.rec.has_object:

@@ -7,19 +7,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .analyze import Analysis
+from .analyze import Analysis, residual_line
 from ..sim.overlay import save_overlay
 from .overlay import overlay_from_state
 
 
 def to_json(a: Analysis) -> dict:
     acc = [e["effect"] for x in a.accepted for e in x["effects"]]
-    return {"verdict": a.verdict, "top1": acc[0] if acc else None, "accepted": a.accepted,
+    return {"verdict": a.verdict, "residual_line": residual_line(a), "above_threshold": a.above_threshold,
+            "top1": acc[0] if acc else None, "accepted": a.accepted,
             "candidates": a.candidates, "residual_norm_rms": a.residual, "unexplained": a.unexplained,
             "ambiguous": [{k: x.get(k) for k in ("alternatives", "estimates", "reason", "fix", "delay_evidence", "dbic", "held_gain")}
                           for x in a.ambiguous],
             "unchecked": a.unchecked, "unidentifiable": a.unidentifiable, "locate": a.locate, "warnings": a.warnings,
-            "runtime_s": a.runtime_s,
+            "runtime_s": a.runtime_s, "replay": a.replay,
             "note": "residuals are normalised by the per-channel noise floor estimated from the data (1 = noise)"}
 
 
@@ -87,19 +88,26 @@ def write_report(a: Analysis, out: str | Path, tilt_deg: float = 0.0) -> dict:
     save_overlay(ov, out / "overlay.yaml")
     (out / "mismatch.json").write_text(json.dumps(js, indent=1, default=float))
     files = _plots(a, out)
-    L = [f"# Sim-vs-real mismatch report", "", f"**Verdict: {a.verdict}**", ""]
+    L = [f"# Sim-vs-real mismatch report", "", f"**Verdict: {a.verdict}** ({residual_line(a)})", ""]
+    if a.replay:
+        L += [f"Replay: {a.replay['line'][len('replay: '):]}", ""]
     if acc:
         L += ["## Named effects (accepted)", "", "| effect | parameter | value | 95 % CI | dBIC | held-out gain |", "|---|---|---|---|---|---|"]
         for x in a.accepted:
             for e in x["effects"]:
                 for p, v in e["params"].items():
                     ci = "n/a" if v["ci95"] is None else f"[{v['ci95'][0]:.4g}, {v['ci95'][1]:.4g}]"
-                    L.append(f"| {e['effect']} | {p} | {v['value']:.4g} {e['unit']} | {ci} | {x['dbic']:.0f} | {100 * x['held_gain']:.0f} % |")
+                    L.append(f"| {e['effect']} | {p} | {v['value']:.4g} {v.get('unit', e['unit'])} | {ci} | {x['dbic']:.0f} | {100 * x['held_gain']:.0f} % |")
         for x in a.accepted:
             for e in x["effects"]:
+                if e.get("weakly_excited_but_named"):
+                    L += ["", f"- **{e['effect']}: named although weakly excited:** {e['weakly_excited_but_named']}"]
                 if e.get("not_identified"):
                     L += ["", f"- **{e['effect']}: not identified:** {e['not_identified']['reason']}. Fix: {e['not_identified']['fix']}"]
         L += ["", "Overlay for the simulator: `overlay.yaml` (see docs/mismatch.md for where sim_node/training apply it).", ""]
+        if "encoder_offset" in acc:
+            L += ["encoder_offset is not in the overlay: it is the robot's calibration error; correct the hand's joint "
+                  "zero by the offsets above (the reading minus o is the link angle).", ""]
     if a.ambiguous:
         L += ["## Found but not nameable from this data (not in the overlay)", ""]
         for x in a.ambiguous:
@@ -115,6 +123,10 @@ def write_report(a: Analysis, out: str | Path, tilt_deg: float = 0.0) -> dict:
     L += ["", "## Where (before)", "", "Top channels: " + ", ".join(f"{c['channel']} ({c['rms']:.1f})" for c in a.locate["before"]["channels"][:6]),
           "", "Worst windows: " + ", ".join(f"{w['recording']} {w['t0']:.0f}-{w['t1']:.0f} s ({w['worst_joint']}, {w['rms']:.1f})" for w in a.locate["before"]["windows"][:5]),
           "", "Regimes: " + ", ".join(f"{k} {v:.2f}" for k, v in a.locate["before"]["regimes"].items()), ""]
+    if a.above_threshold and not a.unexplained:
+        L += ["## Residual left above noise", ""] + [
+            f"- {x['group']}: held-out residual {x['held_rms_norm']:.1f} x noise, above the noise-and-reproducibility "
+            f"threshold {x['threshold']:.1f} x (most of the excess is explained, not all of it)" for x in a.above_threshold] + [""]
     if a.unexplained:
         L += ["## Unexplained", ""]
         for u in a.unexplained:
@@ -128,7 +140,10 @@ def write_report(a: Analysis, out: str | Path, tilt_deg: float = 0.0) -> dict:
     for x in sorted(a.candidates, key=lambda x: x["dbic"]):
         L.append(f"| {x['effects'][0]['effect']} | {x['dbic']:.1f} | {100 * x['held_gain']:.1f} % | {x['effects'][0]['ci_excludes_null']} |")
     if a.unidentifiable:
-        L += ["", "## Not identifiable from these recordings", ""] + [f"- {k}: {v}" for k, v in a.unidentifiable.items()]
+        named = {e["effect"] for x in a.accepted for e in x["effects"]}
+        L += ["", "## Not identifiable from these recordings", ""] + [
+            f"- {k}: {v}" + (" (named nevertheless: see 'Named effects' for why both hold)" if k in named else "")
+            for k, v in a.unidentifiable.items()]
     if a.warnings:
         L += ["", "## Warnings", ""] + [f"- {w}" for w in a.warnings]
     L += [""] + [f"![{f}]({f})" for f in files]

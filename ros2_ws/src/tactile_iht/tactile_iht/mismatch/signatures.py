@@ -157,3 +157,12 @@ def line_share(r_train: np.ndarray, x_train: np.ndarray, r_held: np.ndarray, x_h
         pred = coef[0] + coef[1] * xh[:, j]
         num += float(np.sum((rh[:, j] - pred) ** 2))
     return float(1.0 - num / den) if den > 0 else 0.0
+
+
+def constant_share(r_train: np.ndarray, r_held: np.ndarray) -> float:
+    """Share of the held-out residual energy that one constant per column, the training residual's
+    mean, removes (as line_share without the slope): a constant offset on a joint gives ~1, a
+    line in the joint angle through zero ~0."""
+    rt, rh = np.asarray(r_train, float), np.asarray(r_held, float)
+    den = float(np.sum(rh ** 2))
+    return float(1.0 - np.sum((rh - rt.mean(axis=0)) ** 2) / den) if den > 0 else 0.0

@@ -4,7 +4,8 @@ Independence from the tool (the inverse-crime rule of facts/mismatch_methods.md 
 here goes through a mechanism the tool's candidates do not use. Engine effects are MuJoCo-native:
 actuation delay = actuator `delay`/`nsample` (ctrl history buffer), torque scale = actuator `gear`
 (commands pre-scaled so targets keep their meaning), Coulomb = joint `frictionloss`, viscous = joint
-`damping`, backlash = a second coincident limited hinge (encoder reads motor + play), tilt =
+`damping`, backlash = a second coincident limited hinge (encoder reads motor + play), encoder
+offset = the joint's `ref` (qpos = link angle + o: read and servoed; limits moved with it), tilt =
 gravity from scipy rotations, object mass = geom masses in the spec, COM = SceneConfig.com_offset,
 internal mass = an extra sprung slide body, contact friction = explicit contact pairs. Sensor
 effects are applied here in this module's own code. Out-of-library effects: joint stiffness and a
@@ -32,7 +33,7 @@ from .recording import Recording
 
 SCENARIOS = {"free": "none", "contact": "cylinder_train"}
 FLEX = [1, 2, 5, 6, 9, 10, 13, 14]   # flexion joints that carry gravity load palm-up
-LIBRARY_TRUTH = ("actuation_delay", "sensor_delay", "torque_scale", "coulomb", "viscous", "backlash", "tilt",
+LIBRARY_TRUTH = ("actuation_delay", "sensor_delay", "torque_scale", "coulomb", "viscous", "backlash", "encoder_offset", "tilt",
                  "object_mass", "com_offset", "internal_mass", "contact_friction", "taxel_crosstalk",
                  "sensor_hysteresis", "drift", "saturation")
 OUT_OF_LIBRARY = ("joint_stiffness", "cogging")
@@ -41,6 +42,11 @@ NOISE = dict(q=3e-5, qd=0.02, effort=2e-3, pos=1e-4, ang=np.deg2rad(0.1), jitter
 
 def _joints(p: dict) -> list[int]:
     return list(p.get("joints", FLEX))
+
+
+def _per_joint(v, i: int) -> float:
+    """A truth parameter given as one value or as 16 (CAN order)."""
+    return float(v[i]) if np.ndim(v) else float(v)
 
 
 def truth_model(scenario: str, effects: dict) -> tuple[mujoco.MjModel, SceneConfig, dict]:
@@ -70,6 +76,12 @@ def truth_model(scenario: str, effects: dict) -> tuple[mujoco.MjModel, SceneConf
             dmp = np.array(j.damping, float)   # polynomial damping coefficients: add to the linear term
             dmp[0] += float(effects["viscous"]["b"])
             j.damping = dmp
+        if "encoder_offset" in effects and i in _joints(effects["encoder_offset"]):
+            # a calibration error as MuJoCo's joint reference: qpos (what the encoder reads and the
+            # position servo acts on) = link angle + ref; the physical limits stay where they are
+            o = _per_joint(effects["encoder_offset"]["o"], i)
+            j.ref = o
+            j.range = [j.range[0] + o, j.range[1] + o]
         if "joint_stiffness" in effects and i in _joints(effects["joint_stiffness"]):
             j.stiffness = [float(effects["joint_stiffness"]["k"]), 0.0, 0.0]
             j.springref = float(C.HOME_POSE[i])

@@ -26,6 +26,41 @@ class GraspResult:
     touching: tuple[str, ...]  # bodies in contact with the object
 
 
+def delayed_hand_actuators(model: mujoco.MjModel) -> np.ndarray:
+    """Ids of the hand's actuators with a command delay (a mismatch overlay's `command_delay_s`)."""
+    act = SceneIndex.of(model).act_hand
+    return act[model.actuator_delay[act] > 0]
+
+
+def undelayed_grasp(model: mujoco.MjModel, data: mujoco.MjData, **kw) -> GraspResult:
+    """`scripted_grasp` with the hand's command delay (if any) off during the grasp. The grasp is
+    the simulator's set-up of a hand at rest, not part of the episode whose commands the delay acts
+    on: a delayed world starts in the state of an undelayed one (with a 30 ms delay the grasp
+    itself settled 2.3 mrad away, and a recording no longer started where the simulator starts,
+    which mismatch.replay recognises). Call `hold_command_history` once the episode's clock is set."""
+    ids = delayed_hand_actuators(model)
+    saved = model.actuator_delay[ids].copy()
+    model.actuator_delay[ids] = 0.0
+    try:
+        return scripted_grasp(model, data, **kw)
+    finally:
+        model.actuator_delay[ids] = saved
+
+
+def hold_command_history(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Fill every delayed hand actuator's command history with its present control, stamped one
+    physics step apart up to the step before `data.time`: the target has been held for longer than
+    the delay, and a command set now arrives exactly the delay later. Needed
+    after the clock is reset (World.reset sets time 0 after the grasp): a history stamped at the
+    grasp's end (about 2.2 s) lies in the future of the episode's clock, and the delayed world then
+    followed its first commands after one step, not after the delay."""
+    dt = model.opt.timestep
+    for a in delayed_hand_actuators(model):
+        n = int(model.actuator_history[a][0])
+        times = data.time - dt * np.arange(n, 0, -1, dtype=float)   # the steps before this one
+        mujoco.mj_initCtrlHistory(model, data, int(a), times, np.full((n, 1), data.ctrl[a]))
+
+
 def object_contacts(model: mujoco.MjModel, data: mujoco.MjData, idx: SceneIndex | None = None) -> tuple[str, ...]:
     """Names of bodies touching the object."""
     idx = idx or SceneIndex.of(model)

@@ -30,7 +30,7 @@ from .. import constants as C
 from ..tactile.pointcloud import sample_object_cloud
 from ..tactile.skin import SkinConfig, SkinModel, add_flip_noise, threshold
 from ..transforms import angular_velocity
-from .grasp import GraspResult, scripted_grasp
+from .grasp import GraspResult, hold_command_history, undelayed_grasp
 from .objects import get_object
 from .scene import SceneConfig, SceneIndex, build_model, reset_data
 
@@ -209,13 +209,14 @@ class World:
             self.field.reset(s)
         self._set_actuation("position")
         if self.cfg.initial_grasp == "scripted":
-            self.grasp = scripted_grasp(self.model, self.data)
+            self.grasp = undelayed_grasp(self.model, self.data)   # = scripted_grasp without an overlay's delay
         else:
             reset_data(self.model, self.data)
             self.grasp = None
         if self.cfg.actuation == "torque":
             self._set_actuation("torque")   # the grasp's state, now limp until set_torque
         self.data.time = 0.0
+        hold_command_history(self.model, self.data)   # an overlay's command delay: the held target, up to t = 0
         self.n_step = 0
         if self.sensor is not None:   # the delayed joint stream starts from the state at t = 0
             self.sensor.reset()

@@ -90,14 +90,21 @@ class HeadlessViewer:
                 return tl
         raise KeyError(f"no timeline {name!r}; the recording has {[t.name for t in rec.timelines]}")
 
-    def screenshot(self, view, t: float | None = None, timeline: str = TIMELINE) -> np.ndarray:
+    def screenshot(self, view, t: float | None = None, timeline: str = TIMELINE, settle_tries: int = 10) -> np.ndarray:
         """The view as an (H, W, 3) float image in [0, 1]; t: seconds on the duration timeline
-        (the cursor is paused there first)."""
+        (the cursor is paused there first). The viewer applies a new time or blueprint on a later
+        frame (under load a screenshot right after a change showed the old contents), so shots
+        are taken until two in a row are identical (at most `settle_tries`; the last is returned)."""
         import matplotlib.image as mpimg
         if t is not None:
             self.client.set_time(timeline, duration=float(t), play_state="paused")
-        png = self.client.take_screenshot(view.view_id)
-        return mpimg.imread(io.BytesIO(png), format="png")[..., :3]
+        prev = None
+        for _ in range(max(1, settle_tries)):
+            img = mpimg.imread(io.BytesIO(self.client.take_screenshot(view.view_id)), format="png")[..., :3]
+            if prev is not None and np.array_equal(img, prev):
+                break
+            prev = img
+        return img
 
     def blueprint(self) -> dict:
         return self.client.get_blueprint().blueprint
@@ -106,8 +113,12 @@ class HeadlessViewer:
         """Replace the view's entity query: rerun's filter rules, one per string ('+ path/**',
         '- path/**'; '$origin' is the view's origin)."""
         bp = copy.deepcopy(self.blueprint())
-        bp[f"/view/{view.view_id}/ViewContents"] = {"ViewContents": {"query": list(rules)}}
+        key, value = f"/view/{view.view_id}/ViewContents", {"ViewContents": {"query": list(rules)}}
+        bp[key] = value
         self.client.set_blueprint(bp, of="recording")
+        deadline = time.monotonic() + 10.0
+        while self.blueprint().get(key) != value and time.monotonic() < deadline:   # (applied on a later frame)
+            time.sleep(0.05)
 
     def close(self) -> None:
         """Stop the viewer: the CLI wrapper and the binary it started (its process group)."""
