@@ -4,7 +4,8 @@ RECORDING: rosbag2 directories / .mcap files (tactile_iht.io) or .npz array reco
 held-out recordings (different commands) gate every accepted effect; without --held-out the last
 recording given is held out. --config: YAML of SceneConfig fields (object, tilt_deg, friction,
 gains: {kp, kd, tau_max}, ...). --graph-check: every bag replayed through the simulated graph
-(sim_graph --replay) without and with the fitted overlay, the residuals as the report's last section."""
+(sim_graph --replay) without and with the fitted overlay, and without each of its effects in turn
+(which ones the graph confirms; overlay_confirmed.yaml), the residuals as the report's last section."""
 from __future__ import annotations
 
 import argparse
@@ -55,7 +56,8 @@ def main(argv=None) -> int:
                          "otherwise, then windows of the length it allows; whole; or a window length in seconds "
                          "(windowed replay, each window from the measured state at its start)")
     ap.add_argument("--graph-check", action="store_true",
-                    help="replay every bag through the simulated graph without and with overlay.yaml (report's last section)")
+                    help="replay every bag through the simulated graph without and with overlay.yaml, and without "
+                         "each of its effects in turn (which the graph confirms); the report's last section")
     ap.add_argument("--graph-param", action="append", default=[], metavar="NODE.NAME:=VALUE",
                     help="with --graph-check: a sim_graph --param for the replays (e.g. sim_node.mocap_noise:=false)")
     a = ap.parse_args(argv)
@@ -98,20 +100,34 @@ def main(argv=None) -> int:
             for k, (label, ov) in enumerate(graph_check.alternative_overlays(fitted, js.get("ambiguous") or []).items()):
                 alts[label] = Path(a.out) / f"overlay_alternative_{k + 1}.yaml"
                 alts[label].write_text(yaml.safe_dump(ov, sort_keys=False))
-            rows = graph_check.check([x for x, _ in pairs], [r for _, r in pairs], sigma, Path(a.out) / "overlay.yaml",
-                                     Path(a.out) / "graph_replay", a.graph_param, progress=lambda s: print(s, flush=True),
-                                     alternatives=alts)
-            graph_check.append_to_report(a.out, rows)
+            say = lambda s: print(s, flush=True)   # noqa: E731
+            bags, brecs = [x for x, _ in pairs], [r for _, r in pairs]
+            rows = graph_check.check(bags, brecs, sigma, Path(a.out) / "overlay.yaml", Path(a.out) / "graph_replay",
+                                     a.graph_param, progress=say, alternatives=alts)
+            accepted = [e["effect"] for x in js.get("accepted") or [] for e in x["effects"]]
+            conf = graph_check.eliminate(rows, fitted, accepted,
+                                         graph_check.graph_runner(bags, brecs, sigma, a.out, a.graph_param, say))
+            if conf["overlay"] is not None:
+                (Path(a.out) / "overlay_confirmed.yaml").write_text(yaml.safe_dump(conf["overlay"], sort_keys=False))
+                conf["overlay"] = str(Path(a.out) / "overlay_confirmed.yaml")
+            graph_check.append_to_report(a.out, rows, conf)
+            js["graph_confirmation"] = conf
             for r in rows:
                 print(f"[mismatch] graph replay {r['recording']} ({r['role']}): before " +
                       ", ".join(f"{g} {v:.2f}x" for g, v in r["before"].items()) + "; after " +
                       ", ".join(f"{g} {v:.2f}x" for g, v in r["after"].items()), flush=True)
+                for label, wo_r in r.get("without", {}).items():
+                    print(f"[mismatch] graph replay {r['recording']} ({r['role']}) without {label}: " +
+                          ", ".join(f"{g} {v:.2f}x" for g, v in wo_r["resid"].items()), flush=True)
                 for label, alt in r["alternatives"].items():
                     print(f"[mismatch] graph replay {r['recording']} ({r['role']}) with the ambiguous {label}: " +
                           ", ".join(f"{g} {v:.2f}x" for g, v in alt["resid"].items()), flush=True)
     except (RecordingError, ValueError) as e:
         print(f"mismatch: error: {e}", file=sys.stderr)
         return 2
+    if a.graph_check and js.get("graph_confirmation", {}).get("overlay"):
+        print(f"[mismatch] not confirmed on the graph: {', '.join(js['graph_confirmation']['dropped'])}; "
+              f"use {js['graph_confirmation']['overlay']}", flush=True)
     print(f"[mismatch] verdict: {js['verdict']} ({js['residual_line']}); top-1: {js['top1']}; {res.replay['line']}; "
           f"report: {Path(a.out) / 'report.md'}")
     return 0
