@@ -438,3 +438,22 @@ def test_a_hole_in_the_episodes_poses_is_named_with_where_it_is():
     assert pose_gap(t[t > 0.8], 0.6, 3.6).startswith("a gap of 0.20")           # late at the start
     assert "to 3.600 s" in pose_gap(t[t < 3.4], 0.6, 3.6)                      # the end missing
     assert pose_gap(t[t < 3.4], 0.6, None) is None                             # to the last pose
+
+
+def test_a_pose_gap_is_the_recordings_only_where_what_the_supervisor_heard_fills_it():
+    """sim_graph.lost_in_recording: a bag gap the supervisor's poses fill (to within one control
+    step) is samples the recorder lost; a gap the supervisor's poses share is the world's own pause,
+    also when the recorder lost a pose at its edge (a 0.2 s can:freeze left a 0.203 s gap in the
+    bag of a fresh-clone run, with the pose after the freeze heard by the supervisor only)."""
+    import numpy as np
+    from iht_bringup.sim_graph import lost_in_recording
+    t = np.round(np.arange(0.6, 3.6 + 1e-9, 0.004), 6)
+    bag = t[(t < 2.0) | (t > 2.3)]
+    assert lost_in_recording(bag, t, 0.6, 3.6)                          # heard all of it: the recording lost it
+    assert not lost_in_recording(bag, bag, 0.6, 3.6)                   # neither has it: the world paused
+    assert not lost_in_recording(bag, None, 0.6, 3.6)
+    world = t[(t < 2.0) | (t >= 2.2)]                                  # the world paused 2.0-2.2 s
+    edge = world[world != 2.2]                                         # and the recorder lost the pose after it
+    assert not lost_in_recording(edge, world, 0.6, 3.6)
+    # a heard pose inside a long bag gap that still leaves more than a control step unheard
+    assert not lost_in_recording(bag, np.concatenate([bag, [2.15]]), 0.6, 3.6)

@@ -4,6 +4,7 @@ duration timeline, holds the 3D view's and the heatmap's entities from its first
 the blueprint that shows them and is compacted; the local server binds 127.0.0.1 only. The
 headless render of the graph's own recording is in tests/iht_bringup/test_viewer_node.py."""
 import re
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -76,7 +77,7 @@ def test_the_recording_reads_seconds_from_the_start_and_opens_on_the_hand_object
     the 3D view and the heatmap has data at the start (t = 0) and through the recording; the
     stored blueprint's views point at them; the file is compacted."""
     from tactile_iht.io import read_bag
-    from tactile_iht.viz.rrd import blueprint_views, chunk_count, chunk_summary, entity_times, timeline_types
+    from tactile_iht.viz.rrd import blueprint_views, chunk_count, chunk_summary, compact, entity_times, timeline_types
     rrd, counts, _, compaction = replayed
     types = timeline_types(rrd)
     assert types["time"] == "duration[ns]" and types["stamp"] == "timestamp[ns]"
@@ -97,6 +98,11 @@ def test_the_recording_reads_seconds_from_the_start_and_opens_on_the_hand_object
     assert by_class["3D"]["origin"] == "/world" and by_class["3D"]["query"] == ["$origin/**"]   # all of shown
     assert by_class["Tensor"]["origin"] == "/tactile/heatmap"
     before, after = compaction
-    assert after == chunk_count(rrd) < before
+    # rerun rrd optimize ran at close; what it leaves is its fixed point (the SDK's own batches can
+    # already be compact: 103 chunks before and after in one fresh-clone run, 3576 -> 103 in others)
+    assert after == chunk_count(rrd) <= before
+    again = rrd.with_name("again.rrd")
+    shutil.copyfile(rrd, again)
+    assert compact(again) == (after, after)
     chunks = chunk_summary(rrd)   # compacted: close to one chunk per entity path (static / temporal)
     assert chunks["recording"] <= 1.5 * chunks["parts"], chunks

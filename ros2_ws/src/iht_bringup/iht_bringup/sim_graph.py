@@ -882,14 +882,18 @@ def check_bag(bag: Path, recorder_log: Path | None = None) -> list[str]:
     return errors
 
 
-def _lost_in_recording(bag_stamps: np.ndarray, heard: np.ndarray | None, t_start: float, t_end: float | None) -> bool:
-    """The bag's largest pose gap in the episode holds poses the supervisor heard: the world sent
-    them and the recording lost them (a gap both lack is the world's own pause, reported as such)."""
+def lost_in_recording(bag_stamps: np.ndarray, heard: np.ndarray | None, t_start: float, t_end: float | None) -> bool:
+    """The bag's largest pose gap in the episode is one the recording made: the supervisor heard
+    poses inside it, and with them the gap closes to at most MAX_POSE_GAP_S. A gap that stays
+    longer in what the supervisor heard is the world's own pause (reported as such), even when the
+    recorder also lost a pose at its edge (a 0.2 s freeze left a 0.203 s gap in a fresh-clone run)."""
     if heard is None or not len(heard):
         return False
     edges = np.concatenate([[t_start], bag_stamps, [] if t_end is None else [t_end]])
     k = int(np.argmax(np.diff(edges)))
-    return bool(np.any((heard > edges[k] + 1e-9) & (heard < edges[k + 1] - 1e-9)))
+    a, b = edges[k], edges[k + 1]
+    inside = np.sort(heard[(heard > a + 1e-9) & (heard < b - 1e-9)])
+    return bool(len(inside)) and float(np.diff(np.concatenate([[a], inside, [b]])).max()) <= MAX_POSE_GAP_S
 
 
 def evaluate(out: Path, a: argparse.Namespace, echo=print, t_start: float | None = None,
@@ -936,7 +940,7 @@ def evaluate(out: Path, a: argparse.Namespace, echo=print, t_start: float | None
         st = np.sort(poses.stamp) if poses is not None else np.zeros(0)
         st = st[(st >= t_start - 1e-9) & (st <= (np.inf if t_end is None else t_end + 1e-9))]
         gap = pose_gap(st, t_start, t_end)
-        if gap and _lost_in_recording(st, heard, t_start, t_end):
+        if gap and lost_in_recording(st, heard, t_start, t_end):
             errors.append(f"bag {bag}: its object poses have {gap}: samples lost on their way to the recorder; "
                           "its metrics cover part of the episode only")
             echo(f"[sim_graph] ERROR: {errors[-1]}")
