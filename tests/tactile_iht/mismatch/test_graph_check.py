@@ -113,3 +113,15 @@ def test_elimination_stops_when_every_effect_is_needed_and_skips_a_single_effect
     one = {"mismatch_overlay": 1, "engine": {"frictionloss": {"ffj_base": 0.02}}, "object": {}, "sensor": {}}
     got = eliminate(rows_with([{"q": 9.0}, {"q": 10.0}]), one, ["coulomb", "encoder_offset"], fake_runner({}, calls := []))
     assert calls == [] and got == {"effects": {}, "dropped": [], "steps": [], "overlay": None}
+
+
+def test_the_last_effect_left_is_weighed_against_the_plain_simulator():
+    F = frozenset
+    ov = drop_effects(TWO, ["viscous"])
+    table = {F({"coulomb", "viscous"}): [{"q": 150.0}, {"q": 150.0}], F({"torque_scale", "viscous"}): [{"q": 9.0}, {"q": 9.5}]}
+    rows = rows_with([{"q": 85.0}, {"q": 84.8}])
+    run = fake_runner(table, calls := [])
+    got = eliminate(rows, ov, ["coulomb", "torque_scale"], lambda o, label: run(o, "+".join(sorted(label.split("+") + ["viscous"]))))
+    assert got["dropped"] == ["torque_scale"] and len(calls) == 2
+    # coulomb alone: without it is the rows' "before" (160x), with it 9.5x
+    assert got["effects"]["coulomb"] == {"confirmed": True, "worst_with": 9.5, "worst_without": 160.0}
