@@ -101,7 +101,9 @@ class ReplayNode(Node):
 
 def main(args=None) -> int:
     from iht_ros.rosutil import run_node
-    return run_node(ReplayNode, args)
+    # a stop never lands inside the executor's take of a /clock message while the context shuts
+    # down (a fresh-clone run's replay_node exited 1 there: pybind "Unable to convert call argument")
+    return run_node(ReplayNode, args, deferred_stop=True)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import yaml
 from ..pd import PDGains
 from ..sim.scene import SceneConfig
 from .bagio import load_any
+from .graph_check import GraphReplayError
 from .recording import RecordingError
 
 
@@ -125,6 +126,10 @@ def main(argv=None) -> int:
     except (RecordingError, ValueError) as e:
         print(f"mismatch: error: {e}", file=sys.stderr)
         return 2
+    except GraphReplayError as e:
+        print(f"mismatch: error: {e} (report.md and mismatch.json hold the analysis without the graph check)",
+              file=sys.stderr)
+        return 1
     if a.graph_check and js.get("graph_confirmation", {}).get("overlay"):
         print(f"[mismatch] not confirmed on the graph: {', '.join(js['graph_confirmation']['dropped'])}; "
               f"use {js['graph_confirmation']['overlay']}", flush=True)

@@ -33,9 +33,13 @@ def is_bag(path: str | Path) -> bool:
     return p.is_dir() or p.suffix == ".mcap"
 
 
+class GraphReplayError(RuntimeError):
+    """A graph replay that failed: the command, its exit code and the graph's last lines."""
+
+
 def replay_through_graph(bag: str | Path, out: str | Path, overlay: str | Path | None = None,
                          params: list[str] | None = None, timeout_s: float = 600.0) -> Path:
-    """Run sim_graph --replay BAG --record [--overlay] into `out`; the replay's bag. RuntimeError
+    """Run sim_graph --replay BAG --record [--overlay] into `out`; the replay's bag. GraphReplayError
     with the graph's last lines when it fails."""
     cmd = [sys.executable, "-m", "iht_bringup.sim_graph", "--replay", str(bag), "--record", "--out", str(out)]
     if overlay:
@@ -45,7 +49,7 @@ def replay_through_graph(bag: str | Path, out: str | Path, overlay: str | Path |
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     if r.returncode != 0 or not (Path(out) / "bag").exists():
         tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-8:])
-        raise RuntimeError(f"graph replay of {bag} failed (exit {r.returncode}):\n{tail}")
+        raise GraphReplayError(f"graph replay of {bag} failed (exit {r.returncode}):\n{tail}")
     return Path(out) / "bag"
 
 
