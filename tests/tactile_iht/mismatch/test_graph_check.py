@@ -61,7 +61,7 @@ def fake_runner(table, calls):
     effects left out: [per-row resid]}), keyed by what the overlay lacks of TWO."""
     def run(ov, label):
         gone = frozenset(e for e in ("coulomb", "viscous", "torque_scale") if effect_keys(e)[0][1] not in ov["engine"])
-        assert label == "+".join(label.split("+")) and gone == frozenset(label.split("+"))
+        assert gone == frozenset(label.split("+"))   # the label names what the overlay lacks
         calls.append(label)
         return table[gone]
     return run

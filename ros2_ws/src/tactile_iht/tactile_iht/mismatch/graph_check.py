@@ -245,6 +245,19 @@ def graph_runner(bags: list[tuple[str, str]], recs: list[Recording], sigma: dict
     return run
 
 
+def _runs_table(rows: list[dict], kind: str, column: str, labels: list[str], groups: list[str]) -> list[str]:
+    """A markdown table of the extra replays row[kind][label]["resid"], one line per recording and label."""
+    L = [f"| recording | role | {column} | " + " | ".join(f"{g} after" for g in groups) + " |",
+         "|---|---|---|" + "---|" * len(groups)]
+    for r in rows:
+        for k in labels:
+            a = r.get(kind, {}).get(k)
+            if a:
+                L.append(f"| {r['recording']} | {r['role']} | {k} | " +
+                         " | ".join(f"{a['resid'].get(g, float('nan')):.2f}" for g in groups) + " |")
+    return L
+
+
 def section(rows: list[dict], confirmed: dict | None = None) -> list[str]:
     groups = [g for g in ("q", "obj", "tac") if any(g in r["before"] for r in rows)]
     L = [SECTION, "",
@@ -263,17 +276,9 @@ def section(rows: list[dict], confirmed: dict | None = None) -> list[str]:
         L += ["", "Effects left out of `overlay.yaml` in turn, replayed through the graph (backward elimination: the "
               "effect whose absence lowers the held-out recordings' worst group most is dropped while leaving it out "
               f"costs at most {100 * (CONFIRM_RATIO - 1):.0f} %; an effect is confirmed when leaving it out costs more).", "",
-              "| recording | role | left out | " + " | ".join(f"{g} after" for g in groups) + " |",
-              "|---|---|---|" + "---|" * len(groups)]
-        for r in rows:
-            for k in wo:
-                a = r["without"].get(k)
-                if a:
-                    L.append(f"| {r['recording']} | {r['role']} | {k} | " +
-                             " | ".join(f"{a['resid'].get(g, float('nan')):.2f}" for g in groups) + " |")
-        L.append("")
+              *_runs_table(rows, "without", "left out", wo, groups), ""]
         for k, c in confirmed["effects"].items():
-            L.append(f"- **{k}**: " + ("confirmed" if c["confirmed"] and k not in confirmed["dropped"] else "not confirmed on the graph") +
+            L.append(f"- **{k}**: " + ("confirmed" if c["confirmed"] else "not confirmed on the graph") +
                      f" (held-out worst group {c['worst_without']:.2f}x without it, {c['worst_with']:.2f}x with it)")
         drop = confirmed["dropped"]
         if drop:
@@ -291,14 +296,7 @@ def section(rows: list[dict], confirmed: dict | None = None) -> list[str]:
         L += ["", "What the data could not name (ambiguous), each alternative added to `overlay.yaml` and replayed "
               "through the graph: an alternative that does not bring the residual down is not what the recording "
               "holds; alternatives that do equally well are not told apart by this recording either.", "",
-              "| recording | role | alternative | " + " | ".join(f"{g} after" for g in groups) + " |",
-              "|---|---|---|" + "---|" * len(groups)]
-        for r in rows:
-            for k in alts:
-                a = r["alternatives"].get(k)
-                if a:
-                    L.append(f"| {r['recording']} | {r['role']} | {k} | " +
-                             " | ".join(f"{a['resid'].get(g, float('nan')):.2f}" for g in groups) + " |")
+              *_runs_table(rows, "alternatives", "alternative", alts, groups)]
         best = preferred_alternative(rows)
         L += ["", f"On the held-out recordings the graph replay prefers **{best}** (its worst group at most half "
                   "every other alternative's)." if best else
